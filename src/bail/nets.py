@@ -1,0 +1,153 @@
+"""Small pure-JAX MLPs, their NumPy forward pass for roll-outs, and pickle-free (de)serialisation.
+
+A network is a list of layers, each ``{"w": (in, out), "b": (out,)}``; hidden layers use ReLU and
+the last layer is linear. Parameters are saved with safetensors, which stores raw arrays only and
+cannot execute code when loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from bail.errors import CheckpointError
+
+Params = list[dict[str, jax.Array]]
+
+
+def init_mlp(key: jax.Array, sizes: list[int], out_scale: float | None = None) -> Params:
+    """Layers for ``sizes = [in, h1, ..., out]`` with PyTorch's default uniform(±1/√fan_in) init.
+
+    ``out_scale`` replaces the last layer's range with uniform(±out_scale): the small-initialised
+    output layer of the DDPG paper and of BAIL's envelope network.
+    """
+    layers = []
+    keys = jax.random.split(key, len(sizes) - 1)
+    for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:])):
+        bound = 1.0 / np.sqrt(n_in)
+        if out_scale is not None and i == len(sizes) - 2:
+            bound = out_scale
+        kw, kb = jax.random.split(k)
+        layers.append({
+            "w": jax.random.uniform(kw, (n_in, n_out), jnp.float32, -bound, bound),
+            "b": jax.random.uniform(kb, (n_out,), jnp.float32, -bound, bound),
+        })
+    return layers
+
+
+def mlp(params: Params, x: jax.Array) -> jax.Array:
+    """Forward pass: ReLU after every layer but the last, which is linear."""
+    for layer in params[:-1]:
+        x = jax.nn.relu(x @ layer["w"] + layer["b"])
+    return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def mlp_numpy(params: list[dict[str, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """The same forward pass in NumPy: ~12 µs for a 400×300 net against ~180 µs of JAX dispatch."""
+    for layer in params[:-1]:
+        x = np.maximum(x @ layer["w"] + layer["b"], 0.0)
+    return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def to_numpy(params: Params) -> list[dict[str, np.ndarray]]:
+    """A host copy of the parameters as float32 NumPy arrays."""
+    return [{k: np.asarray(v, dtype=np.float32) for k, v in layer.items()} for layer in params]
+
+
+@dataclass
+class Policy:
+    """A deterministic tanh policy on exported weights, used for every roll-out.
+
+    Returns actions ``centre + half_range · tanh(mlp((obs − mean) / std))``, i.e. tanh scaled to
+    the action bounds (paper Table 3), for a batch of observations.
+    """
+
+    layers: list[dict[str, np.ndarray]]
+    obs_mean: np.ndarray
+    obs_std: np.ndarray
+    act_low: np.ndarray
+    act_high: np.ndarray
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = (np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std
+        centre = (self.act_high + self.act_low) / 2
+        half = (self.act_high - self.act_low) / 2
+        return centre + half * np.tanh(mlp_numpy(self.layers, x))
+
+    def save(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
+        tensors = flatten_params({"policy": self.layers})
+        tensors.update(obs_mean=self.obs_mean, obs_std=self.obs_std,
+                       act_low=self.act_low, act_high=self.act_high)
+        save_tensors(path, tensors, metadata or {})
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Policy":
+        tensors, _ = load_tensors(path)
+        try:
+            nets = unflatten_params({k: v for k, v in tensors.items() if "/" in k})
+            policy = cls(nets["policy"], tensors["obs_mean"], tensors["obs_std"],
+                         tensors["act_low"], tensors["act_high"])
+        except KeyError as e:
+            raise CheckpointError(f"{path}: checkpoint is missing tensor {e}") from None
+        sizes = [layer["w"].shape for layer in policy.layers]
+        if (any(a[1] != b[0] for a, b in zip(sizes[:-1], sizes[1:]))
+                or sizes[0][0] != policy.obs_mean.shape[0] or sizes[-1][1] != policy.act_low.shape[0]):
+            raise CheckpointError(f"{path}: checkpoint tensors have inconsistent shapes {sizes}")
+        return policy
+
+
+def flatten_params(nets: dict[str, list[dict[str, np.ndarray]]]) -> dict[str, np.ndarray]:
+    """``{"policy": layers}`` → ``{"policy/0/w": array, ...}`` for safetensors."""
+    return {f"{name}/{i}/{k}": np.ascontiguousarray(np.asarray(v, np.float32))
+            for name, layers in nets.items() for i, layer in enumerate(layers) for k, v in layer.items()}
+
+
+def unflatten_params(tensors: dict[str, np.ndarray]) -> dict[str, list[dict[str, np.ndarray]]]:
+    """Inverse of :func:`flatten_params`; raises CheckpointError on a gap in the layer indices."""
+    nets: dict[str, dict[int, dict[str, np.ndarray]]] = {}
+    for key, value in tensors.items():
+        try:
+            name, idx, leaf = key.split("/")
+            nets.setdefault(name, {}).setdefault(int(idx), {})[leaf] = value
+        except ValueError:
+            raise CheckpointError(f"unexpected tensor name {key!r} in checkpoint") from None
+    out = {}
+    for name, layers in nets.items():
+        if sorted(layers) != list(range(len(layers))) or any(set(l) != {"w", "b"} for l in layers.values()):
+            raise CheckpointError(f"checkpoint network {name!r} has missing layers or tensors")
+        out[name] = [layers[i] for i in range(len(layers))]
+    return out
+
+
+def save_tensors(path: str | Path, tensors: dict[str, np.ndarray], metadata: dict[str, str]) -> None:
+    """Write a safetensors file atomically (temporary file, fsync, rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(tmp),
+              metadata={k: str(v) for k, v in metadata.items()})
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_tensors(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Read a safetensors file; any unreadable or non-safetensors file raises CheckpointError."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint file does not exist")
+    try:
+        tensors = load_file(str(path))
+        with open(path, "rb") as f:
+            header_len = int.from_bytes(f.read(8), "little")
+            metadata = json.loads(f.read(header_len)).get("__metadata__", {})
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"{path}: not a valid safetensors checkpoint ({e})") from None
+    return tensors, metadata
