@@ -1,0 +1,46 @@
+"""The Batch: a fixed set of transitions in collection order (DESIGN 4.1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+
+
+@dataclass
+class Batch:
+    """Transitions in collection order, with the D4RL key names.
+
+    ``terminals`` marks true terminations (no bootstrapping past them); ``timeouts`` marks
+    episodes cut by a time limit. ``attrs`` holds JSON-serialisable metadata: ``env_id``,
+    ``agent``, ``noise``, ``seed``, ``steps``, ``command``, final-policy statistics, version.
+    """
+
+    observations: np.ndarray  # (m, obs_dim) float32
+    actions: np.ndarray  # (m, act_dim) float32
+    rewards: np.ndarray  # (m,) float32
+    next_observations: np.ndarray  # (m, obs_dim) float32
+    terminals: np.ndarray  # (m,) bool
+    timeouts: np.ndarray  # (m,) bool
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    @property
+    def env_id(self) -> str | None:
+        return self.attrs.get("env_id")
+
+    def episode_ends(self) -> np.ndarray:
+        """Boolean mask of the last index of every episode (DESIGN 4.1).
+
+        An index ends its episode if it is terminal, a timeout, the last index, or the next
+        transition does not start where this one ended (boundaries inferred when flags are missing).
+        """
+        ends = self.terminals | self.timeouts
+        ends[:-1] |= np.any(self.next_observations[:-1] != self.observations[1:], axis=1)
+        ends[-1] = True
+        return ends
