@@ -1,0 +1,172 @@
+"""Upper envelope V(s) of the Monte-Carlo returns: eq. (3), Table 2 and appendix B.3 (DESIGN 4.3)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm import tqdm
+
+from bail.errors import ConfigError
+from bail.nets import Params, init_mlp, mlp, mlp_numpy, to_numpy
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    hidden: tuple[int, ...] = (128, 128)  # paper Table 2
+    K: float = 10_000.0  # penalty for V < G, paper Table 2
+    lr: float = 3e-3  # Adam, paper Table 2
+    weight_decay: float = 2e-2  # L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
+    batch_size: int = 1000  # paper Table 2
+    holdout: float = 0.2  # validation fraction for early stopping, paper §4.2
+    max_epochs: int = 50  # authors' code
+    patience: int = 4  # epochs without a better validation loss before stopping, authors' code
+    out_scale: float = 3e-3  # small-initialised output layer
+    normalize_states: bool = False  # optional state standardisation (not in the paper)
+    clip: bool = True  # appendix B.3
+    clip_window: int = 10_000  # W = min(clip_window, ⌈m/100⌉), appendix B.3
+
+
+@dataclass
+class Envelope:
+    """A fitted upper envelope. ``values`` is the unclipped V; ``clip`` is C (None when off)."""
+
+    layers: list[dict[str, np.ndarray]]
+    obs_mean: np.ndarray
+    obs_std: np.ndarray
+    clip: float | None
+    config: EnvelopeConfig
+    history: list[dict[str, float]]  # per epoch: train and validation loss
+    best_epoch: int
+
+    def values(self, observations: np.ndarray) -> np.ndarray:
+        """Unclipped V(s) as float64, evaluated in chunks to bound memory."""
+        out = [mlp_numpy(self.layers, (observations[i:i + 65536] - self.obs_mean) / self.obs_std)[:, 0]
+               for i in range(0, len(observations), 65536)]
+        return np.concatenate(out).astype(np.float64) if out else np.zeros(0)
+
+    def clipped_values(self, observations: np.ndarray) -> np.ndarray:
+        """min(V(s), C): the values BAIL selects with (V itself when clipping is off)."""
+        v = self.values(observations)
+        return v if self.clip is None else np.minimum(v, self.clip)
+
+
+def envelope_loss(params: Params, obs: jax.Array, returns: jax.Array, K: float) -> jax.Array:
+    """Eq. (3) without the L2 term: mean of ``(V − G)² · (1 if V ≥ G else K)``."""
+    v = mlp(params, obs)[:, 0]
+    return jnp.mean((v - returns) ** 2 * jnp.where(v >= returns, 1.0, K))
+
+
+def clip_window(m: int, window: int = 10_000) -> int:
+    """W = min(window, ⌈m/100⌉), appendix B.3."""
+    return max(1, min(window, math.ceil(m / 100)))
+
+
+def clip_value(values: np.ndarray, returns: np.ndarray, window: int) -> float:
+    """Clipping value C of appendix B.3 on plain arrays.
+
+    Sort points by V ascending and cut them, from the top, into windows of ``window`` points
+    (the last one may be shorter). C is V at the lowest point of the lowest window such that it
+    and every window above it have V > G for all their points. If the top window already has a
+    point with G ≥ V, no window qualifies and C = max V (nothing is clipped).
+    """
+    v = np.asarray(values, np.float64)
+    order = np.argsort(v, kind="stable")
+    v_sorted = v[order]
+    below = v_sorted > np.asarray(returns, np.float64)[order]
+    m = len(v)
+    lowest = m  # sorted position of the lowest point of the qualifying windows
+    for top in range(m, 0, -window):
+        bottom = max(0, top - window)
+        if not below[bottom:top].all():
+            break
+        lowest = bottom
+    return float(v_sorted[min(lowest, m - 1)])
+
+
+def _split(returns: np.ndarray, holdout: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random train / validation indices; the highest-return sample is always in training."""
+    perm = rng.permutation(len(returns))
+    n_val = int(holdout * len(returns))
+    val, train = perm[:n_val], perm[n_val:]
+    best = int(np.argmax(returns))
+    if best in val:
+        val = np.where(val == best, train[0], val)
+        train = np.where(train == train[0], best, train)
+    return train, val
+
+
+def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0,
+                 progress: bool = False, **overrides) -> Envelope:
+    """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.2).
+
+    Returns the Envelope with the parameters of the epoch with the lowest validation loss (a
+    restored copy, not the last epoch's), and the clipping value C of appendix B.3 computed on
+    all points when ``clip`` is on. ``overrides`` are EnvelopeConfig fields.
+    """
+    try:
+        cfg = replace(EnvelopeConfig(), **overrides)
+    except TypeError as e:
+        raise ConfigError(f"unknown envelope option: {e}") from None
+    obs = np.asarray(observations, np.float32)
+    G = np.asarray(returns, np.float64)
+    if len(obs) != len(G) or len(G) < 2:
+        raise ConfigError(f"need at least 2 observations and one return per observation, got {len(obs)} and {len(G)}")
+    if cfg.normalize_states:
+        mean, std = obs.mean(0), obs.std(0) + 1e-3
+    else:
+        mean, std = np.zeros(obs.shape[1], np.float32), np.ones(obs.shape[1], np.float32)
+    x = (obs - mean) / std
+    rng = np.random.default_rng(seed)
+    train_idx, val_idx = _split(G, cfg.holdout, rng)
+    if len(val_idx) == 0:
+        val_idx = train_idx  # too few points to hold any out: validate on the training set
+    x_train, g_train = jnp.asarray(x[train_idx]), jnp.asarray(G[train_idx], jnp.float32)
+    x_val, g_val = jnp.asarray(x[val_idx]), jnp.asarray(G[val_idx], jnp.float32)
+    bs = min(cfg.batch_size, len(train_idx))
+    n_batches = len(train_idx) // bs
+
+    key = jax.random.PRNGKey(seed)
+    key, init_key = jax.random.split(key)
+    params = init_mlp(init_key, [obs.shape[1], *cfg.hidden, 1], out_scale=cfg.out_scale)
+    opt = optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.lr))
+    opt_state = opt.init(params)
+
+    def step(carry, batch_idx):
+        params, opt_state = carry
+        loss, grads = jax.value_and_grad(envelope_loss)(params, x_train[batch_idx], g_train[batch_idx], cfg.K)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), loss
+
+    @jax.jit
+    def epoch(params, opt_state, key):
+        """One pass over shuffled training minibatches as a lax.scan; returns the mean train loss."""
+        perm = jax.random.permutation(key, len(train_idx))[: n_batches * bs].reshape(n_batches, bs)
+        (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), perm)
+        return params, opt_state, losses.mean()
+
+    val_loss = jax.jit(lambda p: envelope_loss(p, x_val, g_val, cfg.K))
+
+    best_params, best_loss, best_epoch, history = params, float(val_loss(params)), 0, []
+    bar = tqdm(range(1, cfg.max_epochs + 1), desc="envelope", disable=not progress, leave=False)
+    for ep in bar:
+        key, k = jax.random.split(key)
+        params, opt_state, train_loss = epoch(params, opt_state, k)
+        vl = float(val_loss(params))
+        history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl})
+        bar.set_postfix(val_loss=f"{vl:.4g}")
+        if vl < best_loss:
+            best_params, best_loss, best_epoch = params, vl, ep
+        elif ep - best_epoch >= cfg.patience:
+            break
+    bar.close()
+
+    envelope = Envelope(to_numpy(best_params), mean, std, None, cfg, history, best_epoch)
+    if cfg.clip:
+        envelope.clip = clip_value(envelope.values(obs), G, clip_window(len(G), cfg.clip_window))
+    return envelope
+
