@@ -100,16 +100,17 @@ def _split(returns: np.ndarray, holdout: float, rng: np.random.Generator) -> tup
     return train, val
 
 
-def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0,
-                 progress: bool = False, **overrides) -> Envelope:
+def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, progress: bool = False,
+                 config: EnvelopeConfig | None = None, **overrides) -> Envelope:
     """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.2).
 
     Returns the Envelope with the parameters of the epoch with the lowest validation loss (a
     restored copy, not the last epoch's), and the clipping value C of appendix B.3 computed on
-    all points when ``clip`` is on. ``overrides`` are EnvelopeConfig fields.
+    all points when ``clip`` is on. ``overrides`` replace fields of ``config`` (default
+    EnvelopeConfig()).
     """
     try:
-        cfg = replace(EnvelopeConfig(), **overrides)
+        cfg = replace(config or EnvelopeConfig(), **overrides)
     except TypeError as e:
         raise ConfigError(f"unknown envelope option: {e}") from None
     obs = np.asarray(observations, np.float32)

@@ -1,0 +1,1 @@
+"""Batch-RL algorithms, each module mapping to its paper's pseudo-code."""

@@ -1,0 +1,71 @@
+"""BAIL, static version (paper Algorithm 1): returns → upper envelope → best-action selection.
+
+Step 4 of the algorithm, behavioural cloning on the selected pairs, is ``bail.imitation.train_bc``.
+The naive selections of §5.1 (``highest``, ``recent``) and plain BC (``all``) share this entry
+point so that every imitation baseline sees the same data path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bail.data import Batch
+from bail.envelope import Envelope, EnvelopeConfig, fit_envelope
+from bail.returns import mc_returns
+from bail.selection import select
+
+# Command-line algorithm name → selection rule (DESIGN 4.4).
+SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "highest", "recent": "recent"}
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    fraction: float = 0.25  # p, paper §4.2 and §5.1
+    augment: str = "concat"  # §4.1 augmentation: concat | wrap | none
+    gamma: float = 0.99  # paper Table 2
+    horizon: int = 1000  # H of the augmentation, DESIGN 4.2
+    td_x: float = 0.96  # x of BAIL-TD, eq. (5)
+    envelope: EnvelopeConfig = EnvelopeConfig()
+
+
+@dataclass
+class Selection:
+    """The selected pairs and what produced them."""
+
+    mask: np.ndarray  # (m,) bool
+    returns: np.ndarray  # (m,) float64, G of eq. (1)
+    envelope: Envelope | None  # None for selections that need no envelope
+    values: np.ndarray | None  # (m,) unclipped V(s_i)
+
+
+def batch_returns(batch: Batch, cfg: SelectionConfig) -> np.ndarray:
+    """Step 1: G_i of eq. (1) with the configured augmentation, inferred boundaries as timeouts."""
+    timeouts = batch.episode_ends() & ~batch.terminals
+    if not batch.timeouts[-1]:
+        timeouts[-1] = False  # the buffer simply stops there: no evidence of a time limit
+    return mc_returns(batch.rewards, batch.terminals, timeouts, gamma=cfg.gamma, horizon=cfg.horizon,
+                      augment=cfg.augment, observations=batch.observations,
+                      next_observations=batch.next_observations)
+
+
+def select_pairs(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConfig(), seed: int = 0,
+                 progress: bool = False) -> Selection:
+    """Steps 1–3 of Algorithm 1 for ``algo`` in SELECTION_OF; returns the selection mask."""
+    rule = SELECTION_OF[algo]
+    G = batch_returns(batch, cfg)
+    if rule not in ("border", "td"):
+        return Selection(select(rule, returns=G, fraction=cfg.fraction), G, None, None)
+    # Step 2: the upper envelope of eq. (3), fitted with early stopping, clipped by appendix B.3.
+    envelope = fit_envelope(batch.observations, G, seed=seed, progress=progress, config=cfg.envelope)
+    V = envelope.values(batch.observations)
+    V_clipped = V if envelope.clip is None else np.minimum(V, envelope.clip)
+    # Step 3: keep the pairs near the envelope, eq. (4) or (5).
+    if rule == "border":
+        mask = select("border", returns=G, values=V_clipped, fraction=cfg.fraction)
+    else:
+        mask = select("td", values=V_clipped, rewards=batch.rewards,
+                      next_values=envelope.clipped_values(batch.next_observations),
+                      terminals=batch.terminals, gamma=cfg.gamma, x=cfg.td_x)
+    return Selection(mask, G, envelope, V)

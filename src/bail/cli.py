@@ -1,0 +1,211 @@
+"""The ``bail`` command (DESIGN 6). Thin: parse arguments into configs, call the library.
+
+Every project error (BailError) becomes one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import os
+
+# NumPy's small-matrix products in roll-outs are fastest single-threaded (DESIGN 3); this only
+# takes effect if set before NumPy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import warnings  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from bail.errors import BailError, CheckpointError, ConfigError  # noqa: E402
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line and exit 2, like every other user error
+        self.exit(2, f"bail: error: {message}\n")
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}") from None
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    return value
+
+
+def _default_out(dataset: str | None, algo: str, seed: int) -> Path:
+    stem = "shipped" if dataset is None else Path(dataset.replace("minari:", "")).stem
+    base = Path("runs") / f"{stem}-{algo}-s{seed}"
+    out, i = base, 1
+    while (out / "config.json").exists():
+        out, i = Path(f"{base}-{i}"), i + 1
+    return out
+
+
+def cmd_train(args) -> None:
+    from bail.algos.bail import SelectionConfig
+    from bail.envelope import EnvelopeConfig
+    from bail.train import TrainConfig, train
+
+    selection = SelectionConfig(fraction=args.fraction, augment=args.augment,
+                                envelope=replace(EnvelopeConfig(), clip=not args.no_clip))
+    config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
+                         eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
+                         clip_actions=args.clip_actions, selection=selection)
+    out = Path(args.out) if args.out else _default_out(args.dataset, args.algo, args.seed)
+    result = train(config, out, progress=not args.quiet)
+    print(f"run directory: {result.out}")
+    print(f"selected {result.selected} of the batch's state-action pairs for imitation")
+    last = result.metrics[-1]
+    if last["return_mean"] == "":
+        print("no environment known for this batch: evaluation skipped (pass --env to evaluate)")
+    else:
+        norm = "" if last["normalized_mean"] == "" else f", normalised {float(last['normalized_mean']):.1f} (approx.)"
+        print(f"final evaluation after {last['update']} updates: return "
+              f"{float(last['return_mean']):.1f} ± {float(last['return_std']):.1f} "
+              f"over {args.episodes} episodes{norm}")
+
+
+def cmd_envelope(args) -> None:
+    import numpy as np
+
+    from bail.algos.bail import SelectionConfig, batch_returns
+    from bail.envelope import fit_envelope
+    from bail.plots import plot_envelope
+    from bail.train import prepare_batch
+
+    batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
+    G = batch_returns(batch, SelectionConfig(augment=args.augment))
+    env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip)
+    V = env.values(batch.observations)
+    plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
+    print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
+    print(f"fraction of points with V >= G: {np.mean(V >= G):.4f}")
+    print("clipping value C: " + ("off" if env.clip is None else f"{env.clip:.3f}"))
+    print(f"plot: {args.out}")
+
+
+def cmd_evaluate(args) -> None:
+    import json
+
+    from bail.envs import env_spaces
+    from bail.evaluate import evaluate
+    from bail.nets import Policy, load_tensors
+
+    path = Path(args.policy)
+    ckpt = path / "policy.safetensors" if path.is_dir() else path
+    policy = Policy.load(ckpt)
+    env_id = args.env or load_tensors(ckpt)[1].get("env_id") or None
+    if env_id is None and (ckpt.parent / "config.json").is_file():
+        try:
+            env_id = json.loads((ckpt.parent / "config.json").read_text()).get("resolved_env_id")
+        except (OSError, ValueError):
+            raise CheckpointError(f"{ckpt.parent / 'config.json'}: unreadable run config") from None
+    if not env_id:
+        raise ConfigError(f"{ckpt}: no environment stored with the policy; pass --env")
+    obs_dim, _, _ = env_spaces(env_id)
+    if policy.obs_mean.shape[0] != obs_dim:
+        raise CheckpointError(f"{ckpt}: policy takes {policy.obs_mean.shape[0]}-dim observations "
+                              f"but {env_id} has {obs_dim}")
+    res = evaluate(policy, env_id, episodes=args.episodes, seed=args.seed)
+    norm = "" if res.normalized_mean is None else (
+        f"; normalised {res.normalized_mean:.1f} ± {res.normalized_std:.1f} (approx. on v5)")
+    print(f"{env_id}: return {res.mean:.1f} ± {res.std:.1f} over {args.episodes} episodes{norm}")
+
+
+def cmd_collect(args) -> None:
+    from bail.collect import CollectConfig, collect
+    from bail.data import save_batch
+
+    if Path(args.out).suffix.lower() not in (".h5", ".hdf5", ".npz"):
+        raise ConfigError(f"{args.out}: output must end in .h5, .hdf5 or .npz")
+    config = CollectConfig(env_id=args.env, agent=args.agent, noise=args.noise, steps=args.steps,
+                           seed=args.seed)
+    batch = collect(config, progress=not args.quiet)
+    batch.attrs["command"] = " ".join(["bail", *sys.argv[1:]])
+    save_batch(batch, args.out)
+    stats = batch.attrs
+    print(f"wrote {len(batch)} transitions to {args.out}; final policy "
+          f"{stats['final_policy_mean']:.1f} ± {stats['final_policy_std']:.1f}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from bail import __version__
+
+    p = _Parser(prog="bail", description="Best-Action Imitation Learning for batch deep RL.")
+    p.add_argument("--version", action="version", version=f"bail {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    t = sub.add_parser("train", help="train a policy from a batch (BAIL, BAIL-TD, BC, naive selections)")
+    t.add_argument("--dataset", help="batch file (.h5/.npz) or minari:<id>; default: the shipped Hopper batch")
+    t.add_argument("--algo", default="bail", choices=["bail", "bail-td", "bc", "highest", "recent"])
+    t.add_argument("--env", help="Gymnasium env id; default: the one stored with the dataset")
+    t.add_argument("--updates", type=_positive, default=100_000, help="BC updates (default 100000)")
+    t.add_argument("--eval-every", type=_positive, default=5_000, help="updates between evaluations")
+    t.add_argument("--episodes", type=_positive, default=10, help="evaluation episodes")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--fraction", type=_fraction, default=0.25, help="selected fraction p (default 0.25)")
+    t.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
+    t.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
+    t.add_argument("--clip-actions", action="store_true", help="clip out-of-bound actions instead of failing")
+    t.add_argument("--out", help="run directory (default runs/<dataset>-<algo>-s<seed>)")
+    t.add_argument("--quiet", action="store_true", help="no progress bars")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("envelope", help="fit the upper envelope, print fit statistics, plot Figure 1")
+    e.add_argument("--dataset", help="batch file or minari:<id>; default: the shipped batch")
+    e.add_argument("--env", help="Gymnasium env id to check the data against")
+    e.add_argument("--out", default="envelope.png", help="plot file (PNG)")
+    e.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
+    e.add_argument("--no-clip", action="store_true")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=cmd_envelope)
+
+    v = sub.add_parser("evaluate", help="roll out a saved policy")
+    v.add_argument("--policy", required=True, help="run directory or policy.safetensors")
+    v.add_argument("--env", help="Gymnasium env id; default: the one stored with the policy")
+    v.add_argument("--episodes", type=_positive, default=10)
+    v.add_argument("--seed", type=int, default=0)
+    v.set_defaults(func=cmd_evaluate)
+
+    c = sub.add_parser("collect", help="train a behaviour agent and record its replay buffer")
+    c.add_argument("--env", default="Hopper-v5")
+    c.add_argument("--agent", default="ddpg", choices=["ddpg"])
+    c.add_argument("--noise", type=float, default=0.5, help="exploration noise σ")
+    c.add_argument("--steps", type=_positive, default=1_000_000)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", required=True, help="output file (.h5, .hdf5 or .npz)")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_collect)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    warnings.formatwarning = lambda msg, *_args, **_kw: f"bail: warning: {msg}\n"
+    try:
+        args.func(args)
+    except BailError as e:
+        print(f"bail: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("bail: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

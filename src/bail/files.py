@@ -1,0 +1,58 @@
+"""Atomic file writes: a file on disk is either the old one or the complete new one."""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from pathlib import Path
+from typing import Any, Callable
+
+from bail.errors import BailError
+
+
+def atomic_write(path: str | Path, write: Callable[[Path], None],
+                 error: type[BailError] = BailError) -> None:
+    """Run ``write(tmp)`` on a fresh temporary path next to ``path``, fsync it, rename it over.
+
+    On any failure the temporary file is removed and ``path`` is left as it was; an OSError is
+    re-raised as ``error`` naming the path.
+    """
+    path = Path(path)
+    tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:12]}.tmp"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as e:
+        tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError):
+            raise error(f"{path}: cannot write ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from e
+        raise
+    try:  # make the rename itself durable; not every filesystem allows fsync on a directory
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """Atomically replace ``path`` with ``text``."""
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    """Atomically replace ``path`` with ``obj`` as indented JSON."""
+    write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")
+
+
+def _jsonable(obj: Any) -> Any:
+    """JSON encoding of NumPy scalars/arrays and tuples that ``json`` does not know."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")

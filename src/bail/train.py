@@ -1,0 +1,148 @@
+"""One training run: dataset → selection → behavioural cloning → evaluations → run directory.
+
+A run directory (DESIGN 5) holds ``config.json`` (written first, enough to reproduce the run with
+the dataset), ``metrics.csv`` (one row per evaluation; deterministic for a given seed),
+``timings.csv`` (wall-clock seconds per evaluation, kept apart so metrics stay reproducible),
+``policy.safetensors`` and, for envelope-based algorithms, ``envelope.json`` and ``envelope.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+import bail
+from bail.algos.bail import SELECTION_OF, SelectionConfig, select_pairs
+from bail.data import Batch, load_batch, validate_batch
+from bail.envs import env_spaces
+from bail.errors import ConfigError
+from bail.evaluate import evaluate
+from bail.files import write_json, write_text
+from bail.imitation import BCConfig, train_bc
+from bail.nets import Policy
+from bail.plots import plot_envelope
+
+SHIPPED_BATCH = "hopper_ddpg_sigma0.5.h5"
+ALGOS = tuple(SELECTION_OF)
+METRIC_FIELDS = ("update", "return_mean", "return_std", "normalized_mean", "normalized_std",
+                 "bc_loss", "selected")
+
+
+def shipped_batch_path() -> Path:
+    """Path of the Hopper-v5 batch that ships inside the package (DDPG, σ = 0.5)."""
+    return Path(str(resources.files("bail") / "datasets" / SHIPPED_BATCH))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dataset: str | None = None  # file or minari:<id>; None = the shipped batch
+    algo: str = "bail"  # bail | bail-td | bc | highest | recent
+    env_id: str | None = None  # None = the env id stored with the dataset
+    updates: int = 100_000  # BC updates
+    eval_every: int = 5_000  # paper §5
+    eval_episodes: int = 10  # paper §5
+    seed: int = 0
+    clip_actions: bool = False  # clip out-of-bound actions (with a warning) instead of failing
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    bc: BCConfig = field(default_factory=BCConfig)
+
+
+@dataclass
+class RunResult:
+    out: Path
+    metrics: list[dict]  # the rows of metrics.csv
+    selected: int
+    policy: Policy
+
+
+def _csv(rows: list[dict], fields: tuple[str, ...]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def _fmt(x: float | None) -> str:
+    return "" if x is None else repr(float(x))
+
+
+def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = False
+                  ) -> tuple[Batch, str | None, np.ndarray, np.ndarray]:
+    """Load and validate a batch against its environment.
+
+    Returns (batch, env id or None, action low, action high). Without an env the action bounds
+    are the data's own per-dimension range.
+    """
+    source = dataset or str(shipped_batch_path())
+    batch = load_batch(source)
+    env_id = env_id or batch.env_id
+    if env_id is None:
+        return batch, None, batch.actions.min(0), batch.actions.max(0)
+    obs_dim, low, high = env_spaces(env_id)
+    batch = validate_batch(batch, source=source, obs_dim=obs_dim, act_low=low, act_high=high,
+                           clip_actions=clip_actions)
+    return batch, env_id, low, high
+
+
+def train(config: TrainConfig, out: str | Path, progress: bool = True) -> RunResult:
+    """Run ``config.algo`` on the dataset and write the run directory ``out``.
+
+    Evaluates every ``eval_every`` updates when an environment is known; otherwise the run
+    trains and saves the policy and reports that evaluation was skipped.
+    """
+    if config.algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {config.algo!r}; choose from {', '.join(ALGOS)}")
+    if config.updates < 1 or config.eval_every < 1 or config.eval_episodes < 1:
+        raise ConfigError("--updates, --eval-every and --episodes must be positive")
+    out = Path(out)
+    if (out / "config.json").exists():
+        raise ConfigError(f"{out}: run directory already holds a run; choose another --out")
+    batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
+                                     "resolved_dataset": config.dataset or str(shipped_batch_path()),
+                                     "bail_version": bail.__version__})
+    start = time.perf_counter()
+
+    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
+    selected = int(sel.mask.sum())
+    if sel.envelope is not None:
+        env = sel.envelope
+        write_json(out / "envelope.json", {
+            "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
+            "fraction_above": float(np.mean(sel.values >= sel.returns)), "selected": selected})
+        plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png",
+                      title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
+
+    metrics: list[dict] = []
+    timings: list[dict] = []
+    bar = tqdm(total=config.updates, desc=f"{config.algo} updates", disable=not progress)
+
+    def on_eval(update: int, policy: Policy, loss: float) -> None:
+        row = {"update": update, "bc_loss": repr(loss), "selected": selected}
+        if env_id is not None:
+            res = evaluate(policy, env_id, episodes=config.eval_episodes, seed=10_000 * (config.seed + 1))
+            row.update(return_mean=_fmt(res.mean), return_std=_fmt(res.std),
+                       normalized_mean=_fmt(res.normalized_mean), normalized_std=_fmt(res.normalized_std))
+            bar.set_postfix(ret=f"{res.mean:.0f}")
+        metrics.append({k: row.get(k, "") for k in METRIC_FIELDS})
+        timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - start:.2f}"})
+        write_text(out / "metrics.csv", _csv(metrics, METRIC_FIELDS))
+        write_text(out / "timings.csv", _csv(timings, ("update", "wall_time_s")))
+        bar.update(update - bar.n)
+
+    policy = train_bc(batch.observations[sel.mask], batch.actions[sel.mask], low, high,
+                      updates=config.updates, eval_every=config.eval_every, seed=config.seed,
+                      config=config.bc, on_eval=on_eval)
+    bar.close()
+    policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
+                                             "bail_version": bail.__version__})
+    return RunResult(out, metrics, selected, policy)
