@@ -194,7 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # argparse has printed its one line (or the help text)
+        return int(e.code or 0)
     warnings.formatwarning = lambda msg, *_args, **_kw: f"bail: warning: {msg}\n"
     try:
         args.func(args)

@@ -8,6 +8,8 @@ import uuid
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
+
 from bail.errors import BailError
 
 
@@ -29,7 +31,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None],
     except BaseException as e:
         tmp.unlink(missing_ok=True)
         if isinstance(e, OSError):
-            raise error(f"{path}: cannot write ({str(e).splitlines()[0] if str(e) else type(e).__name__})") from e
+            raise error(f"{path}: cannot write ({one_line(e)})") from e
         raise
     try:  # make the rename itself durable; not every filesystem allows fsync on a directory
         fd = os.open(path.parent, os.O_RDONLY)
@@ -48,11 +50,22 @@ def write_text(path: str | Path, text: str) -> None:
 
 def write_json(path: str | Path, obj: Any) -> None:
     """Atomically replace ``path`` with ``obj`` as indented JSON."""
-    write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_jsonable) + "\n")
+    write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=json_default) + "\n")
 
 
-def _jsonable(obj: Any) -> Any:
-    """JSON encoding of NumPy scalars/arrays and tuples that ``json`` does not know."""
-    if hasattr(obj, "tolist"):
+
+def json_default(obj: Any) -> Any:
+    """``json.dumps`` fallback for NumPy scalars and arrays, sets and paths (metadata holds them)."""
+    if isinstance(obj, (np.generic, np.ndarray)):
         return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def one_line(e: BaseException) -> str:
+    """An exception's message on one short line, for the CLI's one-line errors."""
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if len(text) <= 200 else text[:197] + "..."

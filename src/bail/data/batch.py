@@ -40,7 +40,8 @@ class Batch:
         An index ends its episode if it is terminal, a timeout, the last index, or the next
         transition does not start where this one ended (boundaries inferred when flags are missing).
         """
-        ends = self.terminals | self.timeouts
-        ends[:-1] |= np.any(self.next_observations[:-1] != self.observations[1:], axis=1)
-        ends[-1] = True
+        ends = np.asarray(self.terminals, dtype=bool) | np.asarray(self.timeouts, dtype=bool)
+        if len(ends):
+            ends[:-1] |= np.any(self.next_observations[:-1] != self.observations[1:], axis=1)
+            ends[-1] = True
         return ends

@@ -1,0 +1,166 @@
+"""Batch files (DESIGN 5): HDF5 with D4RL keys, npz, and local Minari datasets by id.
+
+No pickle anywhere: npz files are read with ``allow_pickle=False`` and metadata travels as
+HDF5 attributes or JSON. Writes are atomic (temporary file in the same directory, fsync,
+``os.replace``), so a failed write never leaves a partial file or clobbers a good one.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from bail.data.batch import KEYS, Batch
+from bail.data.validate import validate_batch
+from bail.errors import ConfigError, DatasetError
+from bail.files import atomic_write, json_default, one_line
+
+MINARI_PREFIX = "minari:"
+HDF5_SUFFIXES = (".h5", ".hdf5")
+NPZ_ATTRS_KEY = "attrs_json"
+
+
+def load_batch(source: str | Path) -> Batch:
+    """Read and validate a batch from ``"x.h5"`` / ``"x.hdf5"``, ``"x.npz"`` or ``"minari:<id>"``.
+
+    Returns a validated ``Batch`` (float32 arrays, bool flags; see ``validate_batch`` for the
+    defaults used when ``terminals``, ``timeouts`` or ``next_observations`` are missing).
+    Unknown keys (e.g. D4RL ``infos/...``) are ignored. Minari ids are looked up only in local
+    storage (``MINARI_DATASETS_PATH``), never downloaded. Any problem raises ``DatasetError``.
+    """
+    if isinstance(source, str) and source.startswith(MINARI_PREFIX):
+        from bail.data.minari_io import read_minari
+
+        return validate_batch(read_minari(source[len(MINARI_PREFIX):]), source=source)
+    path = Path(source)
+    reader = _by_suffix(path, {HDF5_SUFFIXES: _read_hdf5, (".npz",): _read_npz})
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such file")
+    return validate_batch(reader(path), source=str(path))
+
+
+def save_batch(batch: Batch, path: str | Path, compression: str | None = "gzip") -> None:
+    """Validate ``batch`` and write it atomically to ``path`` (.h5/.hdf5 or .npz).
+
+    HDF5 files get one dataset per D4RL key (``compression`` with the shuffle filter; ``None``
+    for none) and ``batch.attrs`` as attributes (dicts, lists and None as JSON strings).
+    npz files hold the same keys plus the metadata as JSON in a 0-d string array
+    ``attrs_json``; ``compression=None`` writes them uncompressed. Returns nothing.
+    """
+    path = Path(path)
+    writer = _by_suffix(path, {HDF5_SUFFIXES: _write_hdf5, (".npz",): _write_npz})
+    if compression not in (None, "gzip", "lzf"):
+        raise ConfigError(f"unknown compression {compression!r} (expected 'gzip', 'lzf' or None)")
+    batch = validate_batch(batch, source=str(path))
+    try:
+        attrs = {k: _encode_attr(v) for k, v in batch.attrs.items()}
+    except TypeError as e:
+        raise DatasetError(f"{path}: metadata is not JSON-serialisable ({one_line(e)})") from e
+    atomic_write(path, lambda tmp: writer(batch, attrs, tmp, compression), error=DatasetError)
+
+
+def _by_suffix(path: Path, table: dict[tuple[str, ...], Callable]) -> Callable:
+    """The reader or writer for ``path``'s extension, or DatasetError for an unknown one."""
+    suffix = path.suffix.lower()
+    for suffixes, fn in table.items():
+        if suffix in suffixes:
+            return fn
+    raise DatasetError(f"{path}: unknown dataset format {suffix or '(no extension)'!r} "
+                       "(expected .h5, .hdf5, .npz or minari:<id>)")
+
+
+
+
+def _write_hdf5(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None) -> None:
+    opts = {"compression": compression, "shuffle": True} if compression else {}
+    with h5py.File(tmp, "w") as f:
+        for key in KEYS:
+            f.create_dataset(key, data=getattr(batch, key), **opts)
+        f.attrs.update(attrs)
+
+
+def _write_npz(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None) -> None:
+    arrays = {key: getattr(batch, key) for key in KEYS}
+    arrays[NPZ_ATTRS_KEY] = np.array(json.dumps(batch.attrs, default=json_default))
+    with open(tmp, "wb") as f:  # a file object, so numpy does not append ".npz" to the name
+        (np.savez_compressed if compression else np.savez)(f, **arrays)
+
+
+def _read_hdf5(path: Path) -> dict[str, Any]:
+    """The D4RL keys present in the file, plus its attributes decoded into ``"attrs"``."""
+    try:
+        with h5py.File(path, "r") as f:
+            raw: dict[str, Any] = {}
+            for key in KEYS:
+                if key in f:
+                    node = f[key]
+                    if not isinstance(node, h5py.Dataset):
+                        raise DatasetError(f"{path}: {key!r} is an HDF5 group, not an array")
+                    raw[key] = node[()]
+            raw["attrs"] = {k: _decode_attr(v) for k, v in f.attrs.items()}
+    except (OSError, RuntimeError, ValueError, KeyError, TypeError) as e:
+        raise DatasetError(f"{path}: not a readable HDF5 file ({one_line(e)})") from e
+    return raw
+
+
+def _read_npz(path: Path) -> dict[str, Any]:
+    """The D4RL keys present in the archive, plus the ``attrs_json`` metadata as ``"attrs"``."""
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise DatasetError(f"{path}: not a readable npz file ({one_line(e)})") from e
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise DatasetError(f"{path}: not an npz archive (a single .npy array)")
+    raw: dict[str, Any] = {}
+    with archive:
+        for key in (*KEYS, NPZ_ATTRS_KEY):
+            if key not in archive.files:
+                continue
+            try:
+                raw[key] = archive[key]
+            except ValueError as e:  # object arrays need pickle, which is refused
+                raise DatasetError(f"{path}: {key!r} is an object array, which would need "
+                                   f"pickle to load ({one_line(e)})") from e
+            except (OSError, EOFError, zipfile.BadZipFile) as e:
+                raise DatasetError(f"{path}: {key!r} is unreadable ({one_line(e)})") from e
+    raw["attrs"] = _npz_attrs(path, raw.pop(NPZ_ATTRS_KEY, None))
+    return raw
+
+
+def _npz_attrs(path: Path, value: np.ndarray | None) -> dict[str, Any]:
+    if value is None:
+        return {}
+    try:
+        attrs = json.loads(str(value[()])) if value.ndim == 0 and value.dtype.kind == "U" else None
+    except ValueError:
+        attrs = None
+    if not isinstance(attrs, dict):
+        raise DatasetError(f"{path}: {NPZ_ATTRS_KEY!r} must be a 0-d string holding a JSON object")
+    return attrs
+
+
+def _encode_attr(value: Any) -> Any:
+    """An HDF5 attribute value: str, bool and numbers as they are, anything else as JSON."""
+    if isinstance(value, (str, bool, int, float, np.generic)):
+        return value
+    return json.dumps(value, default=json_default)
+
+
+def _decode_attr(value: Any) -> Any:
+    """Inverse of ``_encode_attr``: numpy values to Python ones, JSON objects/lists decoded."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        value = value.tolist()
+    if isinstance(value, bytes):
+        value = value.decode("utf-8", "replace")
+    if isinstance(value, str) and (value.startswith(("{", "[")) or value == "null"):
+        try:
+            return json.loads(value)
+        except ValueError:
+            pass
+    return value

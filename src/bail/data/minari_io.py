@@ -1,0 +1,188 @@
+"""Local Minari datasets (DESIGN 5): read by id into flat arrays, write a Batch as episodes.
+
+Only local storage is used (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``); nothing is
+ever downloaded. ``minari`` and ``gymnasium`` are imported lazily, on first use.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from typing import Any
+
+import numpy as np
+
+from bail.data.batch import Batch
+from bail.data.io import MINARI_PREFIX
+from bail.files import json_default, one_line
+from bail.data.validate import validate_batch
+from bail.errors import DatasetError, EnvError
+
+ATTRS_KEY = "bail_attrs"  # Minari metadata entry holding the batch's attrs as JSON
+
+
+def read_minari(dataset_id: str) -> dict[str, Any]:
+    """The flat D4RL-keyed arrays of a local Minari dataset, plus ``"attrs"``.
+
+    Per episode with observations ``o[0..T]``: observations = ``o[:-1]``, next_observations =
+    ``o[1:]``, terminals = terminations, timeouts = truncations. ``attrs`` are those written by
+    ``export_minari`` (if any) with ``env_id`` set from the dataset's env spec when it has one.
+    """
+    import minari
+    from gymnasium.spaces import Box
+
+    where = MINARI_PREFIX + dataset_id
+    try:
+        dataset = minari.load_dataset(dataset_id, download=False)
+    except FileNotFoundError:
+        root = minari.storage.get_dataset_path()
+        raise DatasetError(f"{where}: no such dataset in local Minari storage {root} "
+                           "(set MINARI_DATASETS_PATH; datasets are never downloaded)") from None
+    except Exception as e:  # corrupt metadata or storage: minari raises many kinds
+        raise DatasetError(f"{where}: not a readable Minari dataset ({one_line(e)})") from e
+    for name, space in (("observation", dataset.observation_space),
+                        ("action", dataset.action_space)):
+        if not (isinstance(space, Box) and len(space.shape) == 1):
+            raise DatasetError(f"{where}: {name} space {space} is not a flat Box (unsupported)")
+
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in
+                                          ("observations", "next_observations", "actions",
+                                           "rewards", "terminals", "timeouts")}
+    try:
+        for episode in dataset.iterate_episodes():
+            obs = np.asarray(episode.observations)
+            if len(obs) != len(episode) + 1:
+                raise DatasetError(f"{where}: episode {episode.id} has {len(obs)} observations "
+                                   f"for {len(episode)} steps (expected steps + 1)")
+            parts["observations"].append(obs[:-1])
+            parts["next_observations"].append(obs[1:])
+            parts["actions"].append(np.asarray(episode.actions))
+            parts["rewards"].append(np.asarray(episode.rewards))
+            parts["terminals"].append(np.asarray(episode.terminations))
+            parts["timeouts"].append(np.asarray(episode.truncations))
+        metadata = dataset.storage.metadata
+    except DatasetError:
+        raise
+    except Exception as e:
+        raise DatasetError(f"{where}: not a readable Minari dataset ({one_line(e)})") from e
+    if not parts["rewards"]:
+        raise DatasetError(f"{where}: empty batch (the dataset has no episodes)")
+
+    raw: dict[str, Any] = {k: np.concatenate(v) for k, v in parts.items()}
+    try:
+        attrs = json.loads(metadata.get(ATTRS_KEY) or "{}")
+    except (TypeError, ValueError):
+        attrs = None
+    raw["attrs"] = attrs if isinstance(attrs, dict) else {}
+    if dataset.env_spec is not None:
+        raw["attrs"]["env_id"] = dataset.env_spec.id
+    return raw
+
+
+def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> None:
+    """Write ``batch`` as a new local Minari dataset ``dataset_id``; returns nothing.
+
+    The flat arrays are split into episodes at ``batch.episode_ends()``; an episode's
+    observations are those of its steps plus its final next_observation. An end that carries
+    no flag (a discontinuity, or the batch's last index) is stored as a truncation, because a
+    Minari episode ends in a termination or a truncation: loading back gives the same arrays and
+    episode ends, with ``timeouts`` set at those formerly unflagged ends.
+
+    ``env_id`` (default: ``batch.env_id``) names a registered Gymnasium env: its spaces are
+    used, the data must fit them, and its spec is stored. An unknown explicit ``env_id``
+    raises ``EnvError``; without a usable env, Box spaces are built from the data. An existing
+    id raises ``DatasetError``; a failed write removes the partial dataset.
+    """
+    import gymnasium as gym
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    where = MINARI_PREFIX + dataset_id
+    try:
+        parse_dataset_id(dataset_id)
+    except (ValueError, TypeError):  # TypeError: a valid name without "-v<version>"
+        raise DatasetError(f"{where}: malformed Minari id (expected "
+                           "[namespace/]name-v<version>, e.g. bail/hopper-medium-v0)") from None
+    path = minari.storage.get_dataset_path(dataset_id)
+    if path.exists():
+        raise DatasetError(f"{where}: already exists in local Minari storage ({path})")
+
+    env = _make_env(env_id, batch.env_id)
+    try:
+        if env is None:
+            batch = validate_batch(batch, source=where)
+            obs_space = gym.spaces.Box(-np.inf, np.inf, batch.observations.shape[1:], np.float32)
+            act_space = gym.spaces.Box(-np.inf, np.inf, batch.actions.shape[1:], np.float32)
+        else:
+            obs_space, act_space = env.observation_space, env.action_space
+            if not all(isinstance(s, gym.spaces.Box) and len(s.shape) == 1
+                       for s in (obs_space, act_space)):
+                raise EnvError(f"{env.spec.id}: only flat Box observation and action spaces "
+                               "can be exported")
+            batch = validate_batch(batch, source=where, obs_dim=obs_space.shape[0],
+                                   act_low=act_space.low, act_high=act_space.high)
+        attrs = dict(batch.attrs, **({"env_id": env.spec.id} if env is not None else {}))
+        try:
+            attrs_json = json.dumps(attrs, default=json_default)
+        except TypeError as e:
+            raise DatasetError(f"{where}: metadata is not JSON-serialisable ({e})") from e
+
+        ends = np.flatnonzero(batch.episode_ends())
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        buffers = []
+        for k, (s, e) in enumerate(zip(starts, ends)):
+            steps = slice(s, e + 1)
+            truncations = batch.timeouts[steps].copy()
+            truncations[-1] |= not batch.terminals[e]
+            buffers.append(EpisodeBuffer(
+                id=k,
+                observations=np.concatenate([batch.observations[steps],
+                                             batch.next_observations[e:e + 1]]),
+                actions=batch.actions[steps], rewards=batch.rewards[steps],
+                terminations=batch.terminals[steps].copy(), truncations=truncations))
+
+        try:
+            with warnings.catch_warnings():  # minari nags about every optional metadata field
+                warnings.filterwarnings("ignore", message=r".*(is set to None|env_spec is None)")
+                dataset = minari.create_dataset_from_buffers(
+                    dataset_id, buffers, env=env, observation_space=obs_space,
+                    action_space=act_space, algorithm_name=str(attrs.get("agent", "bail")),
+                    description="exported by bail from a Batch",
+                    data_format="hdf5", jpeg_encoding=False)
+                dataset.storage.update_metadata({ATTRS_KEY: attrs_json})
+        except BaseException as e:
+            shutil.rmtree(path, ignore_errors=True)
+            if isinstance(e, (OSError, ValueError)):
+                raise DatasetError(f"{where}: cannot write ({one_line(e)})") from e
+            raise
+    finally:
+        if env is not None:
+            env.close()
+
+
+def _make_env(explicit: str | None, from_attrs: str | None) -> Any:
+    """The Gymnasium env to export with, or None.
+
+    An explicit id must be registered and constructible (else ``EnvError``); an id taken from
+    the batch's attrs is only a hint, dropped with a warning if it cannot be used (e.g. logs
+    from a real system).
+    """
+    import gymnasium as gym
+
+    env_id = explicit or from_attrs
+    if env_id is None:
+        return None
+    try:
+        if env_id not in gym.registry:
+            raise EnvError(f"unknown environment id {env_id!r} (not registered with Gymnasium)")
+        try:
+            return gym.make(env_id)
+        except Exception as e:
+            raise EnvError(f"{env_id}: cannot create the environment ({one_line(e)})") from e
+    except EnvError as e:
+        if explicit is not None:
+            raise
+        warnings.warn(f"exporting without an environment spec: {e}", stacklevel=3)
+        return None

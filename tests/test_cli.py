@@ -1,0 +1,138 @@
+"""The bail command end to end on tiny data, and its answer to bad input."""
+
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from bail.cli import main
+from bail.nets import Policy
+
+from conftest import hopper_like_batch
+
+FAST = ["--updates", "200", "--eval-every", "100", "--episodes", "2", "--quiet"]
+
+
+def run_ok(argv, capsys):
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    return out
+
+
+def run_user_error(argv, capsys):
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and err.startswith("bail: error:"), err
+    assert "Traceback" not in err
+    return err
+
+
+def test_train_evaluate_envelope(tiny_h5, tmp_path, capsys):
+    run = tmp_path / "run"
+    out = run_ok(["train", "--dataset", str(tiny_h5), "--out", str(run), *FAST], capsys)
+    assert "final evaluation after 200 updates" in out
+    assert "selected 750 " in out
+    for name in ("config.json", "metrics.csv", "timings.csv", "policy.safetensors", "envelope.json", "envelope.png"):
+        assert (run / name).is_file(), name
+    assert len((run / "metrics.csv").read_text().splitlines()) == 3
+    assert "Hopper-v5: return" in run_ok(["evaluate", "--policy", str(run), "--episodes", "2"], capsys)
+    out = run_ok(["envelope", "--dataset", str(tiny_h5), "--out", str(tmp_path / "e.png"), "--quiet"], capsys)
+    assert "fraction of points with V >= G" in out and "clipping value C" in out
+    assert (tmp_path / "e.png").stat().st_size > 10_000
+
+
+def test_same_seed_same_metrics(tiny_h5, tmp_path, capsys):
+    for name, seed in (("a", "1"), ("b", "1"), ("c", "2")):
+        run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--seed", seed,
+                "--out", str(tmp_path / name), *FAST], capsys)
+    a, b, c = ((tmp_path / n / "metrics.csv").read_text() for n in "abc")
+    assert a == b
+    assert a != c
+
+
+@pytest.mark.parametrize("algo", ["bail-td", "highest", "recent"])
+def test_other_algos(tiny_h5, tmp_path, capsys, algo):
+    run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(tmp_path / algo),
+            "--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet"], capsys)
+
+
+def test_plain_d4rl_file_trains(tmp_path, capsys):
+    """A file written by another tool: plain h5py, keys only, float flags, no attributes."""
+    b = hopper_like_batch(m=1200)
+    path = tmp_path / "d4rl.hdf5"
+    with h5py.File(path, "w") as f:
+        for key in ("observations", "actions", "rewards", "next_observations"):
+            f[key] = getattr(b, key)
+        f["terminals"] = b.terminals.astype(np.float32)
+        f["timeouts"] = b.timeouts.astype(np.float32)
+    out = run_ok(["train", "--dataset", str(path), "--out", str(tmp_path / "noenv"), *FAST], capsys)
+    assert "evaluation skipped" in out
+    out = run_ok(["train", "--dataset", str(path), "--env", "Hopper-v5", "--out", str(tmp_path / "env"), *FAST], capsys)
+    assert "final evaluation" in out
+
+
+def malformed_files(tmp_path):
+    """(name, path) pairs of broken datasets."""
+    good = hopper_like_batch(m=600)
+    arrays = {k: getattr(good, k) for k in ("observations", "actions", "rewards", "next_observations",
+                                            "terminals", "timeouts")}
+    cases = {}
+
+    def npz(name, **changes):
+        path = tmp_path / f"{name}.npz"
+        data = {**arrays, **changes}
+        np.savez(path, **{k: v for k, v in data.items() if v is not None})
+        cases[name] = path
+
+    npz("missing_key", actions=None)
+    npz("length_mismatch", rewards=arrays["rewards"][:-1])
+    nan = arrays["observations"].copy(); nan[5, 2] = np.nan
+    npz("nan", observations=nan)
+    npz("object_array", rewards=np.array([{"a": 1}] * 600, dtype=object))
+    npz("wrong_obs_dim", observations=arrays["observations"][:, :5], next_observations=arrays["next_observations"][:, :5])
+    (tmp_path / "empty.h5").write_bytes(b"")
+    cases["empty_file"] = tmp_path / "empty.h5"
+    cases["missing_path"] = tmp_path / "nope.h5"
+    return cases
+
+
+def test_malformed_datasets_exit_2(tmp_path, capsys):
+    cases = malformed_files(tmp_path)
+    for name, path in cases.items():
+        for argv in (["train", "--dataset", str(path), "--env", "Hopper-v5", "--out", str(tmp_path / f"run-{name}"), *FAST],
+                     ["envelope", "--dataset", str(path), "--env", "Hopper-v5", "--out", str(tmp_path / f"{name}.png"), "--quiet"]):
+            err = run_user_error(argv, capsys)
+            assert path.name in err, (name, err)
+        assert not (tmp_path / f"run-{name}" / "metrics.csv").exists()
+        assert not (tmp_path / f"{name}.png").exists()
+
+
+def test_bad_policy_and_arguments_exit_2(tmp_path, tiny_h5, capsys):
+    run_user_error(["evaluate", "--policy", str(tmp_path / "missing")], capsys)
+    (tmp_path / "garbage.safetensors").write_bytes(b"\x00" * 64)
+    run_user_error(["evaluate", "--policy", str(tmp_path / "garbage.safetensors")], capsys)
+    (tmp_path / "empty.safetensors").write_bytes(b"")
+    run_user_error(["evaluate", "--policy", str(tmp_path / "empty.safetensors")], capsys)
+    # a policy for 5-dim observations evaluated on Hopper (11-dim)
+    rng = np.random.default_rng(0)
+    layers = [{"w": rng.normal(size=(5, 3)).astype(np.float32), "b": np.zeros(3, np.float32)}]
+    Policy(layers, np.zeros(5, np.float32), np.ones(5, np.float32), -np.ones(3, np.float32),
+           np.ones(3, np.float32)).save(tmp_path / "small.safetensors", {"env_id": "Hopper-v5"})
+    assert "5-dim" in run_user_error(["evaluate", "--policy", str(tmp_path / "small.safetensors")], capsys)
+    run_user_error(["train", "--dataset", str(tiny_h5), "--env", "NoSuchEnv-v0", "--out", str(tmp_path / "r"), *FAST], capsys)
+    run_user_error(["collect", "--env", "NoSuchEnv-v0", "--steps", "10", "--out", str(tmp_path / "b.h5")], capsys)
+    run_user_error(["collect", "--steps", "10", "--out", str(tmp_path / "b.txt")], capsys)
+    run_user_error(["train", "--updates", "0"], capsys)
+    run_user_error(["train", "--fraction", "1.5"], capsys)
+    run_user_error(["bogus"], capsys)
+
+
+def test_console_script_one_line_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "bail.cli", "train", "--dataset", str(tmp_path / "x.h5")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "x.h5" in proc.stderr
