@@ -45,6 +45,16 @@ def test_train_evaluate_envelope(tiny_h5, tmp_path, capsys):
     assert (tmp_path / "e.png").stat().st_size > 10_000
 
 
+def test_export_then_train_from_minari(tiny_h5, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    run_ok(["export", "--dataset", str(tiny_h5), "--minari", "test/tiny-v0"], capsys)
+    out = run_ok(["train", "--dataset", "minari:test/tiny-v0", "--algo", "bc", "--out", str(tmp_path / "m"),
+                  "--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet"], capsys)
+    assert "final evaluation" in out
+    run_user_error(["export", "--dataset", str(tiny_h5), "--minari", "test/tiny-v0"], capsys)  # exists
+    run_user_error(["train", "--dataset", "minari:test/none-v0"], capsys)
+
+
 def test_same_seed_same_metrics(tiny_h5, tmp_path, capsys):
     for name, seed in (("a", "1"), ("b", "1"), ("c", "2")):
         run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--seed", seed,

@@ -141,6 +141,15 @@ def cmd_collect(args) -> None:
           f"{stats['final_policy_mean']:.1f} ± {stats['final_policy_std']:.1f}")
 
 
+def cmd_export(args) -> None:
+    from bail.data import export_minari, load_batch
+
+    batch = load_batch(args.dataset)
+    export_minari(batch, args.minari, env_id=args.env)
+    print(f"wrote {len(batch)} transitions as local Minari dataset {args.minari}; "
+          f"load it with --dataset minari:{args.minari}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from bail import __version__
 
@@ -190,6 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, help="output file (.h5, .hdf5 or .npz)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_collect)
+
+    x = sub.add_parser("export", help="write a batch as a local Minari dataset")
+    x.add_argument("--dataset", required=True, help="batch file (.h5/.npz)")
+    x.add_argument("--minari", required=True, help="new dataset id, e.g. bail/hopper-ddpg-v0")
+    x.add_argument("--env", help="Gymnasium env id whose spaces to store (default: the batch's)")
+    x.set_defaults(func=cmd_export)
     return p
 
 
