@@ -31,6 +31,41 @@ def bc_loss(params: Params, obs: jax.Array, actions: jax.Array, centre: jax.Arra
     return jnp.mean((pred - actions) ** 2)
 
 
+def _prepare(observations, act_low, act_high, config: BCConfig):
+    """Returns (normalised observations as float32, obs mean, obs std, low, high)."""
+    obs = np.asarray(observations, np.float32)
+    if config.normalize_states:
+        mean, std = obs.mean(0), obs.std(0) + 1e-3
+    else:
+        mean, std = np.zeros(obs.shape[1], np.float32), np.ones(obs.shape[1], np.float32)
+    return (obs - mean) / std, mean, std, np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
+
+
+def _bc_program(x: jax.Array, y: jax.Array, low: np.ndarray, high: np.ndarray, config: BCConfig):
+    """The pure functions of one BC run on device data: ``init(key) -> state`` and
+    ``run(state, key, n) -> (state, mean loss)`` for n updates as one ``lax.scan``. Both can be
+    ``vmap``ped over seeds."""
+    centre, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
+    opt = optax.adam(config.lr)
+
+    def init(key):
+        params = init_mlp(key, [x.shape[1], *config.hidden, y.shape[1]])
+        return params, opt.init(params)
+
+    def step(state, k):
+        params, opt_state = state
+        idx = jax.random.randint(k, (config.batch_size,), 0, x.shape[0])
+        loss, grads = jax.value_and_grad(bc_loss)(params, x[idx], y[idx], centre, half)
+        upd, opt_state = opt.update(grads, opt_state, params)
+        return (optax.apply_updates(params, upd), opt_state), loss
+
+    def run(state, key, n):
+        state, losses = jax.lax.scan(step, state, jax.random.split(key, n))
+        return state, losses.mean()
+
+    return init, run
+
+
 def train_bc(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray, act_high: np.ndarray,
              updates: int, eval_every: int, seed: int = 0, config: BCConfig = BCConfig(),
              on_eval: Callable[[int, Policy, float], None] | None = None) -> Policy:
@@ -40,41 +75,33 @@ def train_bc(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray,
     updates (and after the last) ``on_eval(update, policy, mean_loss)`` is called with the
     current policy exported to NumPy. Returns the final policy.
     """
-    obs = np.asarray(observations, np.float32)
-    if config.normalize_states:
-        mean, std = obs.mean(0), obs.std(0) + 1e-3
-    else:
-        mean, std = np.zeros(obs.shape[1], np.float32), np.ones(obs.shape[1], np.float32)
-    low, high = np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
-    x = jnp.asarray((obs - mean) / std)
-    y = jnp.asarray(actions, jnp.float32)
-    centre, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
-
-    key = jax.random.PRNGKey(seed)
-    key, init_key = jax.random.split(key)
-    params = init_mlp(init_key, [obs.shape[1], *config.hidden, y.shape[1]])
-    opt = optax.adam(config.lr)
-    opt_state = opt.init(params)
-
-    def step(carry, k):
-        params, opt_state = carry
-        idx = jax.random.randint(k, (config.batch_size,), 0, x.shape[0])
-        loss, grads = jax.value_and_grad(bc_loss)(params, x[idx], y[idx], centre, half)
-        upd, opt_state = opt.update(grads, opt_state, params)
-        return (optax.apply_updates(params, upd), opt_state), loss
-
-    @jax.jit(static_argnames="n")
-    def run(params, opt_state, key, n):
-        """n updates as one lax.scan; returns the new state and the mean loss."""
-        (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), jax.random.split(key, n))
-        return params, opt_state, losses.mean()
-
+    x, mean, std, low, high = _prepare(observations, act_low, act_high, config)
+    init, run = _bc_program(jnp.asarray(x), jnp.asarray(actions, jnp.float32), low, high, config)
+    run = jax.jit(run, static_argnames="n")
+    init_key, key = jax.random.split(jax.random.PRNGKey(seed))
+    state = init(init_key)
     done = 0
     while done < updates:
         n = min(eval_every, updates - done)
         key, k = jax.random.split(key)
-        params, opt_state, loss = run(params, opt_state, k, n=n)
+        state, loss = run(state, k, n=n)
         done += n
         if on_eval is not None:
-            on_eval(done, Policy(to_numpy(params), mean, std, low, high), float(loss))
-    return Policy(to_numpy(params), mean, std, low, high)
+            on_eval(done, Policy(to_numpy(state[0]), mean, std, low, high), float(loss))
+    return Policy(to_numpy(state[0]), mean, std, low, high)
+
+
+def train_bc_seeds(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray,
+                   act_high: np.ndarray, updates: int, seeds: list[int],
+                   config: BCConfig = BCConfig()) -> list[Policy]:
+    """``train_bc`` for several seeds at once, ``vmap``ped into one program; returns one policy
+    per seed, the same as separate ``train_bc`` runs with ``eval_every >= updates`` up to float rounding."""
+    x, mean, std, low, high = _prepare(observations, act_low, act_high, config)
+    init, run = _bc_program(jnp.asarray(x), jnp.asarray(actions, jnp.float32), low, high, config)
+    split = jax.vmap(jax.random.split)
+    keys = split(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))  # the same keys as train_bc
+    state = jax.vmap(init)(keys[:, 0])
+    run_all = jax.jit(jax.vmap(run, in_axes=(0, 0, None)), static_argnums=2)
+    state, _ = run_all(state, split(keys[:, 1])[:, 1], updates)
+    return [Policy(to_numpy(jax.tree.map(lambda a, i=i: a[i], state[0])), mean, std, low, high)
+            for i in range(len(seeds))]
