@@ -1,0 +1,219 @@
+"""Performance benchmarks (issue 4): hardware limit, our training code, eager-PyTorch reference,
+scaling. Prints one table and writes bench/results/<date>.json.
+
+    python bench/run.py               # everything (about 15 minutes on 2 cores)
+    python bench/run.py --skip-torch  # without the PyTorch reference
+The PyTorch reference runs bench/torch_reference.py with the interpreter given by --torch-python
+(default: this one); install torch there first (`pip install torch==2.13.0`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import numpy as np  # noqa: E402
+
+from flops import bc_update_flops, ddpg_update_flops, envelope_epoch_flops  # noqa: E402
+
+
+def timed(fn, repeat=3):
+    """Best wall time of ``repeat`` calls of fn (each call blocks until its result is ready)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def matmul_gflops(n=2048) -> dict:
+    import jax
+    import jax.numpy as jnp
+    a = jnp.asarray(np.random.default_rng(0).normal(size=(n, n)), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    f(a).block_until_ready()
+    t = timed(lambda: f(a).block_until_ready(), 5)
+    return {"n": n, "seconds": t, "gflops": 2 * n**3 / t / 1e9}
+
+
+def hopper_like(m: int, seed=0):
+    """A synthetic m-transition batch with Hopper's shapes and 1000-step episodes."""
+    from bail.data import Batch
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(m + 1, 11)).astype(np.float32)
+    return Batch(obs[:-1], rng.uniform(-1, 1, (m, 3)).astype(np.float32), rng.normal(size=m).astype(np.float32),
+                 obs[1:], np.zeros(m, bool), np.arange(m) % 1000 == 999, {"env_id": "Hopper-v5"})
+
+
+def bench_bc(n=5000, seeds=1) -> float:
+    """Seconds per BC update (400×300, batch 100) inside the jitted scan, for ``seeds`` vmapped seeds."""
+    import jax
+    import jax.numpy as jnp
+    from bail.imitation import BCConfig, _bc_program
+    b = hopper_like(100_000)
+    init, run = _bc_program(jnp.asarray(b.observations), jnp.asarray(b.actions), -np.ones(3, np.float32),
+                            np.ones(3, np.float32), BCConfig())
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    state = jax.vmap(init)(keys)
+    f = jax.jit(jax.vmap(run, in_axes=(0, 0, None)), static_argnums=2)
+    jax.block_until_ready(f(state, keys, n))
+    return timed(lambda: jax.block_until_ready(f(state, keys, n)), 2) / n
+
+
+def bench_envelope_epoch(m: int) -> float:
+    """Seconds per envelope epoch (128×128, minibatch 1000) on m samples (80 % train)."""
+    from bail.envelope import fit_envelope
+    b = hopper_like(m)
+    G = np.random.default_rng(1).normal(size=m)
+    t1 = time.perf_counter(); fit_envelope(b.observations, G, max_epochs=1, clip=False); t1 = time.perf_counter() - t1
+    t4 = time.perf_counter(); fit_envelope(b.observations, G, max_epochs=4, patience=99, clip=False); t4 = time.perf_counter() - t4
+    return (t4 - t1) / 3
+
+
+def bench_ddpg(n=2000) -> float:
+    """Seconds per DDPG update inside the jitted fori_loop."""
+    from bail.agents.ddpg import DDPG
+    b = hopper_like(20_000)
+    agent = DDPG(11, -np.ones(3, np.float32), np.ones(3, np.float32), capacity=20_000)
+    for s in range(0, 20_000, 1000):
+        sl = slice(s, s + 1000)
+        agent.add_episode(b.observations[sl], b.actions[sl], b.rewards[sl], b.next_observations[sl], b.terminals[sl])
+    agent.update(n)
+    return timed(lambda: agent.update(n), 2) / n
+
+
+def bench_collect(steps=6000) -> float:
+    """Env-steps/s of `bail collect` (DDPG, updates after each episode, one evaluation included)."""
+    from bail.collect import CollectConfig, collect
+    t = time.perf_counter()
+    collect(CollectConfig(steps=steps, start_steps=1000, eval_every=steps), progress=False)
+    return steps / (time.perf_counter() - t)
+
+
+def bench_evaluate() -> dict:
+    """Episodes/s and env-steps/s of the vectorised evaluator (10 episodes) with the shipped
+    batch's BC policy (a fixed random-init policy falls over at once and flatters the figure)."""
+    from bail.evaluate import evaluate
+    from bail.imitation import train_bc
+    from bail.train import prepare_batch
+    batch, env_id, lo, hi = prepare_batch(None, None)
+    policy = train_bc(batch.observations, batch.actions, lo, hi, updates=5000, eval_every=5000)
+    evaluate(policy, env_id, 2)
+    t = time.perf_counter()
+    res = evaluate(policy, env_id, 10)
+    dt = time.perf_counter() - t
+    return {"episodes_per_s": 10 / dt, "steps_per_s": float(res.lengths.sum()) / dt,
+            "mean_length": float(res.lengths.mean())}
+
+
+def pipeline(m: int, updates: int) -> dict:
+    """The whole BAIL pipeline (returns, envelope, selection, BC; no evaluation) on an m-transition
+    batch built by tiling the shipped Hopper batch; also the batch's bytes and the peak RSS."""
+    import resource
+    from bail.algos.bail import select_pairs
+    from bail.data import Batch
+    from bail.imitation import train_bc
+    from bail.train import prepare_batch
+    small, _, lo, hi = prepare_batch(None, None)
+    reps = -(-m // len(small))
+    tile = lambda a: np.concatenate([a] * reps)[:m]
+    b = Batch(*(tile(getattr(small, k)) for k in ("observations", "actions", "rewards", "next_observations",
+                                                     "terminals", "timeouts")), small.attrs)
+    b.timeouts[-1] = True
+    del small
+    nbytes = sum(getattr(b, k).nbytes for k in ("observations", "actions", "rewards", "next_observations",
+                                                  "terminals", "timeouts"))
+    t0 = time.perf_counter()
+    sel = select_pairs(b, "bail")
+    t1 = time.perf_counter()
+    train_bc(b.observations[sel.mask], b.actions[sel.mask], lo, hi, updates=updates, eval_every=updates)
+    t2 = time.perf_counter()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return {"m": m, "updates": updates, "selection_s": t1 - t0, "bc_s": t2 - t1, "total_s": t2 - t0,
+            "epochs": len(sel.envelope.history), "batch_bytes": nbytes, "peak_rss_bytes": rss}
+
+
+def in_subprocess(expr: str) -> dict:
+    """Run one benchmark function in a fresh interpreter so its peak RSS and caches are its own."""
+    code = f"import sys, json; sys.path.insert(0, {str(HERE)!r}); import run; print(json.dumps(run.{expr}))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--skip-torch", action="store_true")
+    p.add_argument("--torch-python", default=sys.executable)
+    p.add_argument("--pipeline-updates", type=int, default=100_000)
+    args = p.parse_args()
+
+    r: dict = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, "
+               f"{os.cpu_count()} cores, {platform.processor() or platform.platform()}", "python": platform.python_version()}
+    import jax
+    r["jax"] = jax.__version__
+    r["matmul"] = matmul_gflops()
+    peak = r["matmul"]["gflops"] * 1e9
+    r["limit_s"] = {"bc_update": bc_update_flops() / peak, "envelope_epoch_1M": envelope_epoch_flops() / peak,
+                    "ddpg_update": ddpg_update_flops() / peak}
+    r["ours"] = {"bc_update_s": bench_bc(), "envelope_epoch_1M_s": bench_envelope_epoch(1_000_000),
+                 "ddpg_update_s": bench_ddpg(), "collect_steps_per_s": bench_collect(),
+                 "evaluate": bench_evaluate()}
+    r["ours"]["bc_updates_per_s"] = 1 / r["ours"]["bc_update_s"]
+    r["pipeline_1M"] = in_subprocess(f"pipeline(1_000_000, {args.pipeline_updates})")
+    r["scaling"] = {"envelope_epoch_s": {m: in_subprocess(f"bench_envelope_epoch({m})") for m in (100_000, 4_000_000)}
+                    | {1_000_000: r["ours"]["envelope_epoch_1M_s"]},
+                    "bc_5_seeds_vmap_s_per_update": bench_bc(seeds=5),
+                    "pipeline_4M_memory": in_subprocess("pipeline(4_000_000, 1000)")}
+    if not args.skip_torch:
+        out = subprocess.run([args.torch_python, str(HERE / "torch_reference.py")], capture_output=True, text=True)
+        r["torch"] = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"error": out.stderr[-500:]}
+
+    report(r)
+    path = HERE / "results" / f"{r['date']}.json"
+    path.write_text(json.dumps(r, indent=2) + "\n")
+    print(f"\nwritten {path}")
+
+
+def report(r: dict) -> None:
+    o, lim, t = r["ours"], r["limit_s"], r.get("torch", {})
+    rows = [("fp32 matmul (2048², jax)", f"{r['matmul']['gflops']:.0f} GFLOP/s", "", "", "")]
+
+    def row(name, ours, limit, ref):
+        rows.append((name, f"{ours * 1e3:.3f} ms", f"{limit * 1e3:.3f} ms" if limit else "",
+                     f"{ours / limit:.2f}×" if limit else "",
+                     f"{ref * 1e3:.3f} ms ({ref / ours:.1f}× ours)" if ref else ""))
+
+    row("BC update (400×300, batch 100)", o["bc_update_s"], lim["bc_update"], t.get("bc_update_s"))
+    row("envelope epoch, 1 M samples", o["envelope_epoch_1M_s"], lim["envelope_epoch_1M"], t.get("envelope_epoch_1M_s"))
+    row("DDPG update (batch 100)", o["ddpg_update_s"], lim["ddpg_update"], t.get("ddpg_update_s"))
+    print(f"{'step':34} {'ours':>12} {'compute bound':>14} {'ours/bound':>10}  eager PyTorch")
+    for name, *cols in rows:
+        print(f"{name:34} {cols[0]:>12} {cols[1]:>14} {cols[2]:>10}  {cols[3]}")
+    p1, p4, s = r["pipeline_1M"], r["scaling"]["pipeline_4M_memory"], r["scaling"]
+    print(f"\nBC updates/s: {o['bc_updates_per_s']:.0f}; 5 vmapped seeds: "
+          f"{s['bc_5_seeds_vmap_s_per_update'] / o['bc_update_s']:.2f}× the time of one seed")
+    print(f"BAIL pipeline on 1 M transitions: {p1['total_s']:.1f} s (selection {p1['selection_s']:.1f} s, "
+          f"{p1['epochs']} envelope epochs; {p1['updates']} BC updates {p1['bc_s']:.1f} s), peak RSS "
+          f"{p1['peak_rss_bytes'] / 2**20:.0f} MiB")
+    print(f"collection: {o['collect_steps_per_s']:.0f} env-steps/s with DDPG updates; evaluation: "
+          f"{o['evaluate']['episodes_per_s']:.2f} episodes/s ({o['evaluate']['steps_per_s']:.0f} steps/s)")
+    print("envelope epoch vs dataset size: " + ", ".join(
+        f"{int(m) / 1e6:g} M: {v:.2f} s" for m, v in sorted(s["envelope_epoch_s"].items(), key=lambda kv: int(kv[0]))))
+    print(f"4 M-transition pipeline: peak RSS {p4['peak_rss_bytes'] / 2**20:.0f} MiB for a batch of "
+          f"{p4['batch_bytes'] / 2**20:.0f} MiB ({p4['peak_rss_bytes'] / p4['batch_bytes']:.2f}×)")
+
+
+if __name__ == "__main__":
+    main()
