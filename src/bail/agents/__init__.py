@@ -1,0 +1,51 @@
+"""Behaviour agents that generate batches (DESIGN 4.8): DDPG now; SAC and TD3 go next to it.
+
+Every agent owns its replay buffer and offers the same small interface, which is all that
+:func:`bail.collect.collect` uses.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from bail.agents.ddpg import DDPG, DDPGConfig, ReplayBuffer
+from bail.errors import ConfigError
+from bail.nets import Policy
+
+
+class Agent(Protocol):
+    """What the collector needs from a behaviour agent."""
+
+    name: str
+
+    def add_episode(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
+                    terminated: np.ndarray) -> None:
+        """Store transitions in order; ``terminated`` marks true terminations (no bootstrap)."""
+
+    def update(self, n: int) -> dict[str, float]:
+        """Run ``n`` gradient updates; returns mean losses."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic action in NumPy."""
+
+    def policy(self) -> Policy:
+        """The deterministic policy as exported NumPy weights."""
+
+
+AGENTS: dict[str, type] = {"ddpg": DDPG}
+
+
+def make_agent(name: str, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
+               seed: int = 0, chunk: int = 1000) -> Agent:
+    """A new agent with default hyper-parameters and a replay buffer of ``capacity`` transitions;
+    an unknown name raises ConfigError."""
+    try:
+        cls = AGENTS[name]
+    except KeyError:
+        raise ConfigError(f"unknown behaviour agent {name!r}; choose from {sorted(AGENTS)}") from None
+    return cls(obs_dim, act_low, act_high, capacity, seed=seed, chunk=chunk)
+
+
+__all__ = ["AGENTS", "Agent", "DDPG", "DDPGConfig", "ReplayBuffer", "make_agent"]

@@ -1,0 +1,141 @@
+"""Behaviour training and batch recording: `bail collect` (BAIL paper §5, DESIGN 4.8).
+
+A behaviour agent (DDPG) trains online: ``start_steps`` uniformly random actions, then its
+deterministic action plus Gaussian noise N(0, σ²) clipped to the bounds; after every episode —
+random ones included, as in Fujimoto et al.'s DDPG code the paper's batches come from — it runs
+as many updates as the episode had steps. Every transition it ever stored — the whole
+replay buffer, in order — is the batch ("final buffer" batches). The deterministic policy is
+evaluated every ``eval_every`` steps; the mean ± std of the evaluations over the last 10 % of
+training is the "final policy" figure stored with the batch.
+
+Everything is a function of ``seed``: a NumPy Generator draws the random and noisy actions, the
+agent's JAX PRNGKey is built from it, the training env is reset with ``seed`` once (later resets
+continue its RNG) and the evaluation envs with ``seed + 100 + i`` at every evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm.auto import tqdm
+
+import bail
+from bail.agents import make_agent
+from bail.data.batch import Batch
+from bail.envs import env_spaces, make_env
+from bail.errors import ConfigError
+from bail.evaluate import evaluate, single_thread_blas
+
+EVAL_SEED_OFFSET = 100  # evaluation envs use seed + 100 + i, as in Fujimoto et al.'s TD3/DDPG code
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    env_id: str = "Hopper-v5"  # DESIGN 3: Gymnasium MuJoCo v5 tasks
+    agent: str = "ddpg"  # paper §5: DDPG batches for Hopper / Walker2d / HalfCheetah
+    noise: float = 0.5  # paper §5: exploration σ ∈ {0.5, 0.1}
+    steps: int = 1_000_000  # paper §5: 1 M environment steps
+    seed: int = 0
+    start_steps: int = 1000  # DESIGN 4.8: 1 000 uniformly random steps first
+    eval_every: int = 5000  # DESIGN 4.8: evaluate every 5 000 steps
+    eval_episodes: int = 10  # DESIGN 4.8: 10 deterministic episodes
+    final_fraction: float = 0.1  # DESIGN 4.8: final-policy stats over the last 10 % of training
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise ConfigError(f"steps must be positive, got {self.steps}")
+        if self.noise < 0:
+            raise ConfigError(f"noise must be non-negative, got {self.noise}")
+        if self.start_steps < 0 or self.eval_every < 1 or self.eval_episodes < 1:
+            raise ConfigError("start_steps must be ≥ 0, eval_every and eval_episodes ≥ 1")
+        if not 0 < self.final_fraction <= 1:
+            raise ConfigError(f"final_fraction must be in (0, 1], got {self.final_fraction}")
+
+
+def final_policy_stats(eval_steps: list[int], eval_returns: list[float], steps: int,
+                       fraction: float = 0.1) -> tuple[float, float]:
+    """Mean and std (ddof 0) of the evaluation means at steps ≥ (1 − fraction)·steps (DESIGN 4.8).
+
+    Returns the last evaluation alone if none falls in that window.
+    """
+    start = (1.0 - fraction) * steps
+    window = [r for s, r in zip(eval_steps, eval_returns) if s >= start] or eval_returns[-1:]
+    return float(np.mean(window)), float(np.std(window))
+
+
+def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> Batch:
+    """Train a behaviour agent for ``config.steps`` environment steps and return its whole replay
+    buffer, in collection order, as a Batch (DESIGN 4.8).
+
+    ``terminals`` are the env's ``terminated`` flags and ``timeouts`` its ``truncated`` flags; if the
+    run stops mid-episode its last transition is marked as a timeout, so every episode in the
+    batch ends with a flag. ``attrs`` records the configuration, the evaluation curve
+    (``eval_steps``, ``eval_returns``: mean undiscounted return of ``eval_episodes`` episodes) and
+    ``final_policy_mean`` / ``final_policy_std``.
+    """
+    c = config
+    obs_dim, low, high = env_spaces(c.env_id)
+    act_dim = low.shape[0]
+    env = make_env(c.env_id)
+    chunk = int(env.spec.max_episode_steps or 1000) if env.spec is not None else 1000
+    agent = make_agent(c.agent, obs_dim, low, high, capacity=c.steps, seed=c.seed, chunk=chunk)
+    rng = np.random.default_rng(c.seed)
+
+    observations = np.zeros((c.steps, obs_dim), np.float32)
+    actions = np.zeros((c.steps, act_dim), np.float32)
+    rewards = np.zeros(c.steps, np.float32)
+    next_observations = np.zeros((c.steps, obs_dim), np.float32)
+    terminals = np.zeros(c.steps, bool)
+    timeouts = np.zeros(c.steps, bool)
+    eval_steps: list[int] = []
+    eval_returns: list[float] = []
+
+    bar = tqdm(total=c.steps, desc=f"collect {c.env_id} {c.agent} σ={c.noise}", unit="step",
+               disable=not progress)
+    try:
+        with single_thread_blas():
+            obs, _ = env.reset(seed=c.seed)
+            episode_start = 0
+            for t in range(c.steps):
+                if t < c.start_steps:
+                    action = rng.uniform(low, high).astype(np.float32)
+                else:
+                    noise = rng.normal(0.0, c.noise, size=act_dim) if c.noise > 0 else 0.0
+                    action = np.clip(agent.act(obs) + noise, low, high).astype(np.float32)
+                next_obs, reward, terminated, truncated, _ = env.step(action)
+                observations[t], actions[t], rewards[t] = obs, action, reward
+                next_observations[t], terminals[t], timeouts[t] = next_obs, terminated, truncated
+                obs = next_obs
+
+                last = t == c.steps - 1
+                if terminated or truncated or last:
+                    timeouts[t] |= last and not terminated  # the run cut this episode short
+                    ep = slice(episode_start, t + 1)
+                    agent.add_episode(observations[ep], actions[ep], rewards[ep],
+                                      next_observations[ep], terminals[ep])
+                    agent.update(t + 1 - episode_start)  # as many updates as the episode had steps
+                    bar.update(t + 1 - episode_start)
+                    episode_start = t + 1
+                    if not last:
+                        obs, _ = env.reset()
+
+                if (t + 1) % c.eval_every == 0 or last:
+                    result = evaluate(agent.policy(), c.env_id, c.eval_episodes,
+                                      seed=c.seed + EVAL_SEED_OFFSET)
+                    eval_steps.append(t + 1)
+                    eval_returns.append(result.mean)
+                    bar.set_postfix(eval_return=f"{result.mean:.1f}")
+    finally:
+        bar.close()
+        env.close()
+
+    final_mean, final_std = final_policy_stats(eval_steps, eval_returns, c.steps, c.final_fraction)
+    attrs = {
+        "env_id": c.env_id, "agent": c.agent, "noise": float(c.noise), "seed": int(c.seed),
+        "steps": int(c.steps), "start_steps": int(c.start_steps), "eval_every": int(c.eval_every),
+        "eval_episodes": int(c.eval_episodes), "final_policy_mean": final_mean,
+        "final_policy_std": final_std, "eval_steps": eval_steps, "eval_returns": eval_returns,
+        "version": bail.__version__,
+    }
+    return Batch(observations, actions, rewards, next_observations, terminals, timeouts, attrs)
