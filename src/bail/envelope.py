@@ -12,7 +12,7 @@ import optax
 from tqdm import tqdm
 
 from bail.errors import ConfigError
-from bail.nets import Params, init_mlp, mlp, mlp_numpy, to_numpy
+from bail.nets import Params, init_mlp, mlp, mlp_numpy, obs_stats, to_numpy
 
 
 @dataclass(frozen=True)
@@ -117,10 +117,7 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     G = np.asarray(returns, np.float64)
     if len(obs) != len(G) or len(G) < 2:
         raise ConfigError(f"need at least 2 observations and one return per observation, got {len(obs)} and {len(G)}")
-    if cfg.normalize_states:
-        mean, std = obs.mean(0), obs.std(0) + 1e-3
-    else:
-        mean, std = np.zeros(obs.shape[1], np.float32), np.ones(obs.shape[1], np.float32)
+    mean, std = obs_stats(obs, cfg.normalize_states)
     x = (obs - mean) / std
     rng = np.random.default_rng(seed)
     train_idx, val_idx = _split(G, cfg.holdout, rng)

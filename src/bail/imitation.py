@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bail.nets import Params, Policy, init_mlp, mlp, to_numpy
+from bail.nets import Params, Policy, init_mlp, mlp, obs_stats, to_numpy
 
 
 @dataclass(frozen=True)
@@ -34,10 +34,7 @@ def bc_loss(params: Params, obs: jax.Array, actions: jax.Array, centre: jax.Arra
 def _prepare(observations, act_low, act_high, config: BCConfig):
     """Returns (normalised observations as float32, obs mean, obs std, low, high)."""
     obs = np.asarray(observations, np.float32)
-    if config.normalize_states:
-        mean, std = obs.mean(0), obs.std(0) + 1e-3
-    else:
-        mean, std = np.zeros(obs.shape[1], np.float32), np.ones(obs.shape[1], np.float32)
+    mean, std = obs_stats(obs, config.normalize_states)
     return (obs - mean) / std, mean, std, np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
 
 

@@ -57,6 +57,14 @@ def mlp_numpy(params: list[dict[str, np.ndarray]], x: np.ndarray) -> np.ndarray:
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
+def obs_stats(observations: np.ndarray, standardise: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension (mean, std + 1e-3) for state standardisation, or (0, 1) when it is off."""
+    if standardise:
+        return observations.mean(0), observations.std(0) + 1e-3
+    dim = observations.shape[1]
+    return np.zeros(dim, np.float32), np.ones(dim, np.float32)
+
+
 def to_numpy(params: Params) -> list[dict[str, np.ndarray]]:
     """A host copy of the parameters as float32 NumPy arrays."""
     return [{k: np.asarray(v, dtype=np.float32) for k, v in layer.items()} for layer in params]
