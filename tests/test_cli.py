@@ -146,3 +146,21 @@ def test_console_script_one_line_error(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "x.h5" in proc.stderr
+
+
+class _Payload:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_pickled_checkpoint_is_refused_without_running(tmp_path, capsys):
+    import pickle
+    marker = tmp_path / "code-ran"
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy.safetensors").write_bytes(pickle.dumps(_Payload(marker)))
+    run_user_error(["evaluate", "--policy", str(run), "--env", "Hopper-v5"], capsys)
+    assert not marker.exists()

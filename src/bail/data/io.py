@@ -92,17 +92,39 @@ def _write_npz(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str 
         (np.savez_compressed if compression else np.savez)(f, **arrays)
 
 
+def available_memory() -> int | None:
+    """Bytes of memory available to new allocations (Linux ``MemAvailable``), None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_fits_in_memory(path: Path, nbytes: int) -> None:
+    """Raise DatasetError before reading if the arrays (twice: as stored and as validated float32
+    copies) would not fit in the available memory, instead of being killed part-way."""
+    available = available_memory()
+    if available is not None and 2 * nbytes > available:
+        raise DatasetError(f"{path}: loading needs about {2 * nbytes / 2**30:.1f} GiB but only "
+                           f"{available / 2**30:.1f} GiB of memory is available")
+
+
 def _read_hdf5(path: Path) -> dict[str, Any]:
     """The D4RL keys present in the file, plus its attributes decoded into ``"attrs"``."""
     try:
         with h5py.File(path, "r") as f:
             raw: dict[str, Any] = {}
-            for key in KEYS:
-                if key in f:
-                    node = f[key]
-                    if not isinstance(node, h5py.Dataset):
-                        raise DatasetError(f"{path}: {key!r} is an HDF5 group, not an array")
-                    raw[key] = node[()]
+            nodes = {key: f[key] for key in KEYS if key in f}
+            for key, node in nodes.items():
+                if not isinstance(node, h5py.Dataset):
+                    raise DatasetError(f"{path}: {key!r} is an HDF5 group, not an array")
+            check_fits_in_memory(path, sum(node.size * node.dtype.itemsize for node in nodes.values()))
+            for key, node in nodes.items():
+                raw[key] = node[()]
             raw["attrs"] = {k: _decode_attr(v) for k, v in f.attrs.items()}
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as e:
         raise DatasetError(f"{path}: not a readable HDF5 file ({one_line(e)})") from e
@@ -118,6 +140,7 @@ def _read_npz(path: Path) -> dict[str, Any]:
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DatasetError(f"{path}: not an npz archive (a single .npy array)")
     raw: dict[str, Any] = {}
+    check_fits_in_memory(path, sum(info.file_size for info in archive.zip.infolist()))
     with archive:
         for key in (*KEYS, NPZ_ATTRS_KEY):
             if key not in archive.files:
