@@ -64,18 +64,21 @@ def cmd_train(args) -> None:
     config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
                          eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
                          clip_actions=args.clip_actions, selection=selection)
+    if args.resume and not args.out:
+        raise ConfigError("--resume needs --out, the run directory to continue")
     out = Path(args.out) if args.out else _default_out(args.dataset, args.algo, args.seed)
-    result = train(config, out, progress=not args.quiet)
+    result = train(None if args.resume else config, out, progress=not args.quiet, resume=args.resume)
     print(f"run directory: {result.out}")
     print(f"selected {result.selected} of the batch's state-action pairs for imitation")
     last = result.metrics[-1]
+    episodes = result.config.eval_episodes
     if last["return_mean"] == "":
         print("no environment known for this batch: evaluation skipped (pass --env to evaluate)")
     else:
         norm = "" if last["normalized_mean"] == "" else f", normalised {float(last['normalized_mean']):.1f} (approx.)"
         print(f"final evaluation after {last['update']} updates: return "
               f"{float(last['return_mean']):.1f} ± {float(last['return_std']):.1f} "
-              f"over {args.episodes} episodes{norm}")
+              f"over {episodes} episodes{norm}")
 
 
 def cmd_envelope(args) -> None:
@@ -170,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
     t.add_argument("--clip-actions", action="store_true", help="clip out-of-bound actions instead of failing")
     t.add_argument("--out", help="run directory (default runs/<dataset>-<algo>-s<seed>)")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run in --out (its config.json gives every setting)")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=cmd_train)
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bail.errors import CheckpointError
 from bail.nets import Params, Policy, init_mlp, mlp, obs_stats, to_numpy
 
 
@@ -63,14 +64,36 @@ def _bc_program(x: jax.Array, y: jax.Array, low: np.ndarray, high: np.ndarray, c
     return init, run
 
 
+@dataclass
+class BCState:
+    """A host copy of everything a BC run needs to continue: the update count, the PRNG key and
+    the leaves of (parameters, optimiser state). Saved as safetensors by the run directory."""
+
+    update: int
+    key: np.ndarray
+    leaves: list[np.ndarray]
+
+    def tensors(self) -> dict[str, np.ndarray]:
+        out = {f"leaf/{i}": np.asarray(v) for i, v in enumerate(self.leaves)}
+        out.update(update=np.asarray([self.update], np.int64), key=np.asarray(self.key))
+        return out
+
+    @classmethod
+    def from_tensors(cls, tensors: dict[str, np.ndarray]) -> "BCState":
+        n = sum(k.startswith("leaf/") for k in tensors)
+        return cls(int(tensors["update"][0]), tensors["key"], [tensors[f"leaf/{i}"] for i in range(n)])
+
+
 def train_bc(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray, act_high: np.ndarray,
              updates: int, eval_every: int, seed: int = 0, config: BCConfig = BCConfig(),
-             on_eval: Callable[[int, Policy, float], None] | None = None) -> Policy:
+             on_eval: Callable[[int, Policy, float, BCState], None] | None = None,
+             resume: BCState | None = None) -> Policy:
     """Train a deterministic policy by MSE regression on (observations, actions).
 
     Minibatches are drawn uniformly with replacement from the given pairs. Every ``eval_every``
-    updates (and after the last) ``on_eval(update, policy, mean_loss)`` is called with the
-    current policy exported to NumPy. Returns the final policy.
+    updates (and after the last) ``on_eval(update, policy, mean_loss, state)`` is called with the
+    current policy exported to NumPy and the run's state; ``resume`` continues from such a state
+    and gives bit-for-bit the run that was not interrupted. Returns the final policy.
     """
     x, mean, std, low, high = _prepare(observations, act_low, act_high, config)
     init, run = _bc_program(jnp.asarray(x), jnp.asarray(actions, jnp.float32), low, high, config)
@@ -78,13 +101,22 @@ def train_bc(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray,
     init_key, key = jax.random.split(jax.random.PRNGKey(seed))
     state = init(init_key)
     done = 0
+    if resume is not None:
+        leaves, treedef = jax.tree.flatten(state)
+        # safetensors stores 0-d arrays (Adam's step count) as shape (1,): compare sizes, reshape.
+        if [np.size(v) for v in resume.leaves] != [v.size for v in leaves]:
+            raise CheckpointError("saved training state does not match this run's networks")
+        state = jax.tree.unflatten(treedef, [jnp.asarray(v, t.dtype).reshape(t.shape)
+                                             for v, t in zip(resume.leaves, leaves)])
+        key, done = jnp.asarray(resume.key), resume.update
     while done < updates:
-        n = min(eval_every, updates - done)
+        n = min(eval_every - done % eval_every, updates - done)
         key, k = jax.random.split(key)
         state, loss = run(state, k, n=n)
         done += n
         if on_eval is not None:
-            on_eval(done, Policy(to_numpy(state[0]), mean, std, low, high), float(loss))
+            snapshot = BCState(done, np.asarray(key), [np.asarray(v) for v in jax.tree.leaves(state)])
+            on_eval(done, Policy(to_numpy(state[0]), mean, std, low, high), float(loss), snapshot)
     return Policy(to_numpy(state[0]), mean, std, low, high)
 
 

@@ -3,15 +3,20 @@
 A run directory (DESIGN 5) holds ``config.json`` (written first, enough to reproduce the run with
 the dataset), ``metrics.csv`` (one row per evaluation; deterministic for a given seed),
 ``timings.csv`` (wall-clock seconds per evaluation, kept apart so metrics stay reproducible),
-``policy.safetensors`` and, for envelope-based algorithms, ``envelope.json`` and ``envelope.png``.
+``state.safetensors`` (the training state after the last evaluation, for ``--resume``),
+``policy.safetensors`` (written last: its presence means the run finished) and, for
+envelope-based algorithms, ``envelope.json`` and ``envelope.png``. Every file is written
+atomically, metrics before state, so a run killed at any point resumes to the same result.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 
@@ -22,11 +27,12 @@ import bail
 from bail.algos.bail import SELECTION_OF, SelectionConfig, select_pairs
 from bail.data import Batch, load_batch, validate_batch
 from bail.envs import env_spaces
-from bail.errors import ConfigError
+from bail.envelope import EnvelopeConfig
+from bail.errors import CheckpointError, ConfigError
 from bail.evaluate import evaluate
 from bail.files import write_json, write_text
-from bail.imitation import BCConfig, train_bc
-from bail.nets import Policy
+from bail.imitation import BCConfig, BCState, train_bc
+from bail.nets import Policy, load_tensors, save_tensors
 from bail.plots import plot_envelope
 
 SHIPPED_BATCH = "hopper_ddpg_sigma0.5.h5"
@@ -54,9 +60,52 @@ class TrainConfig:
     bc: BCConfig = field(default_factory=BCConfig)
 
 
+def config_from_dict(d: dict) -> TrainConfig:
+    """Rebuild a TrainConfig from its config.json form (extra keys, such as resolved paths, ignored)."""
+    def build(cls, values):
+        kwargs = {}
+        for f in fields(cls):
+            if f.name in values:
+                v = values[f.name]
+                if f.name == "envelope":
+                    v = build(EnvelopeConfig, v)
+                elif f.name == "selection":
+                    v = build(SelectionConfig, v)
+                elif f.name == "bc":
+                    v = build(BCConfig, v)
+                elif isinstance(v, list):
+                    v = tuple(v)
+                kwargs[f.name] = v
+        return cls(**kwargs)
+    try:
+        return build(TrainConfig, d)
+    except (TypeError, AttributeError) as e:
+        raise CheckpointError(f"config.json does not describe a training run ({e})") from None
+
+
+def read_config(out: Path) -> TrainConfig:
+    """The TrainConfig stored in a run directory."""
+    try:
+        return config_from_dict(json.loads((out / "config.json").read_text()))
+    except FileNotFoundError:
+        raise CheckpointError(f"{out}: no config.json: not a run directory") from None
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"{out / 'config.json'}: unreadable ({e})") from None
+
+
+def _read_rows(path: Path, upto: int) -> list[dict]:
+    """Rows of a CSV written by this module with update <= upto."""
+    try:
+        with open(path, newline="") as f:
+            return [row for row in csv.DictReader(f) if int(row["update"]) <= upto]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{path}: unreadable ({e})") from None
+
+
 @dataclass
 class RunResult:
     out: Path
+    config: TrainConfig
     metrics: list[dict]  # the rows of metrics.csv
     selected: int
     policy: Policy
@@ -92,28 +141,34 @@ def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = 
     return batch, env_id, low, high
 
 
-def train(config: TrainConfig, out: str | Path, progress: bool = True) -> RunResult:
+def train(config: TrainConfig | None, out: str | Path, progress: bool = True, resume: bool = False) -> RunResult:
     """Run ``config.algo`` on the dataset and write the run directory ``out``.
 
     Evaluates every ``eval_every`` updates when an environment is known; otherwise the run
-    trains and saves the policy and reports that evaluation was skipped.
+    trains and saves the policy and reports that evaluation was skipped. With ``resume`` the
+    configuration comes from ``out/config.json`` and training continues from the last saved
+    state, ending with the same metrics and parameters as a run that was never interrupted.
     """
+    out = Path(out)
+    if resume:
+        config = read_config(out)
+    elif (out / "config.json").exists():
+        raise ConfigError(f"{out}: run directory already holds a run; choose another --out or pass --resume")
     if config.algo not in ALGOS:
         raise ConfigError(f"unknown algorithm {config.algo!r}; choose from {', '.join(ALGOS)}")
     if config.updates < 1 or config.eval_every < 1 or config.eval_episodes < 1:
         raise ConfigError("--updates, --eval-every and --episodes must be positive")
-    out = Path(out)
-    if (out / "config.json").exists():
-        raise ConfigError(f"{out}: run directory already holds a run; choose another --out")
     batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
-                                     "resolved_dataset": config.dataset or str(shipped_batch_path()),
-                                     "bail_version": bail.__version__})
+    if not resume:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
+                                         "resolved_dataset": config.dataset or str(shipped_batch_path()),
+                                         "bail_version": bail.__version__})
     start = time.perf_counter()
 
     sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
     selected = int(sel.mask.sum())
+    mask_hash = hashlib.sha256(np.packbits(sel.mask).tobytes()).hexdigest()
     if sel.envelope is not None:
         env = sel.envelope
         write_json(out / "envelope.json", {
@@ -122,11 +177,23 @@ def train(config: TrainConfig, out: str | Path, progress: bool = True) -> RunRes
         plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png",
                       title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
 
-    metrics: list[dict] = []
-    timings: list[dict] = []
-    bar = tqdm(total=config.updates, desc=f"{config.algo} updates", disable=not progress)
+    state, metrics, timings = None, [], []
+    if resume and (out / "state.safetensors").exists():
+        tensors, meta = load_tensors(out / "state.safetensors")
+        if meta.get("selection_sha256") != mask_hash:
+            raise CheckpointError(f"{out}: the dataset or code selects other pairs than the saved run did")
+        try:
+            state = BCState.from_tensors(tensors)
+        except KeyError as e:
+            raise CheckpointError(f"{out / 'state.safetensors'}: missing tensor {e}") from None
+        metrics = _read_rows(out / "metrics.csv", state.update)
+        timings = _read_rows(out / "timings.csv", state.update)
+        if len(metrics) != -(-state.update // config.eval_every):
+            raise CheckpointError(f"{out / 'metrics.csv'}: rows do not match the saved state")
+    bar = tqdm(total=config.updates, initial=state.update if state else 0,
+               desc=f"{config.algo} updates", disable=not progress)
 
-    def on_eval(update: int, policy: Policy, loss: float) -> None:
+    def on_eval(update: int, policy: Policy, loss: float, snapshot: BCState) -> None:
         row = {"update": update, "bc_loss": repr(loss), "selected": selected}
         if env_id is not None:
             res = evaluate(policy, env_id, episodes=config.eval_episodes, seed=10_000 * (config.seed + 1))
@@ -137,12 +204,13 @@ def train(config: TrainConfig, out: str | Path, progress: bool = True) -> RunRes
         timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - start:.2f}"})
         write_text(out / "metrics.csv", _csv(metrics, METRIC_FIELDS))
         write_text(out / "timings.csv", _csv(timings, ("update", "wall_time_s")))
+        save_tensors(out / "state.safetensors", snapshot.tensors(), {"selection_sha256": mask_hash})
         bar.update(update - bar.n)
 
     policy = train_bc(batch.observations[sel.mask], batch.actions[sel.mask], low, high,
                       updates=config.updates, eval_every=config.eval_every, seed=config.seed,
-                      config=config.bc, on_eval=on_eval)
+                      config=config.bc, on_eval=on_eval, resume=state)
     bar.close()
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
-    return RunResult(out, metrics, selected, policy)
+    return RunResult(out, config, metrics, selected, policy)

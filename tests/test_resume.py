@@ -1,0 +1,64 @@
+"""`bail train` killed with SIGKILL at random points resumes to the uninterrupted result."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bail.cli import main
+from bail.nets import load_tensors
+
+ARGS = ["--algo", "bail", "--updates", "1200", "--eval-every", "100", "--episodes", "1", "--quiet"]
+
+
+def cli(*argv):
+    return [sys.executable, "-m", "bail.cli", *argv]
+
+
+def finished(run):
+    return {name: (run / name).read_bytes() for name in ("metrics.csv", "config.json")}
+
+
+def test_kill_and_resume_gives_identical_run(tiny_h5, tmp_path):
+    ref = tmp_path / "ref"
+    subprocess.run(cli("train", "--dataset", str(tiny_h5), "--out", str(ref), *ARGS), check=True)
+    ref_policy, _ = load_tensors(ref / "policy.safetensors")
+    rng = np.random.default_rng(0)
+    trials, identical = 3, 0
+    for trial in range(trials):
+        run = tmp_path / f"killed{trial}"
+        proc = subprocess.Popen(cli("train", "--dataset", str(tiny_h5), "--out", str(run), *ARGS))
+        # kill somewhere between start-up and the end of training
+        deadline = time.time() + 60
+        wait_rows = int(rng.integers(0, 10))
+        while time.time() < deadline and proc.poll() is None:
+            rows = (run / "metrics.csv").read_text().count("\n") - 1 if (run / "metrics.csv").exists() else -1
+            if rows >= wait_rows:
+                break
+            time.sleep(0.05)
+        time.sleep(float(rng.uniform(0, 0.3)))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert not (run / "policy.safetensors").exists() or proc.returncode == 0
+        subprocess.run(cli("train", "--resume", "--out", str(run), "--quiet"), check=True)
+        policy, _ = load_tensors(run / "policy.safetensors")
+        same = finished(run) == finished(ref) and all(np.array_equal(policy[k], ref_policy[k]) for k in ref_policy)
+        identical += same
+        assert same, f"trial {trial}: resumed run differs"
+    print(f"kill/resume trials: {trials}, identical: {identical}")
+
+
+def test_resume_errors(tiny_h5, tmp_path, capsys):
+    assert main(["train", "--resume", "--quiet"]) == 2
+    assert main(["train", "--resume", "--out", str(tmp_path / "nothing"), "--quiet"]) == 2
+    run = tmp_path / "run"
+    assert main(["train", "--dataset", str(tiny_h5), "--out", str(run), "--updates", "100",
+                 "--eval-every", "50", "--episodes", "1", "--quiet"]) == 0
+    (run / "state.safetensors").write_bytes(b"tampered")
+    capsys.readouterr()
+    assert main(["train", "--resume", "--out", str(run), "--quiet"]) == 2
+    assert "state.safetensors" in capsys.readouterr().err
