@@ -8,7 +8,6 @@ dependency of bail.
 import json
 import time
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F

@@ -1,13 +1,11 @@
 """`bail train` killed with SIGKILL at random points resumes to the uninterrupted result."""
 
-import os
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
-import pytest
 
 from bail.cli import main
 from bail.nets import load_tensors
