@@ -15,6 +15,9 @@ from bail.errors import ConfigError
 from bail.nets import Params, init_mlp, mlp, mlp_numpy, obs_stats, to_numpy
 
 
+VAL_CHUNK = 8192  # rows per validation-loss chunk
+
+
 @dataclass(frozen=True)
 class EnvelopeConfig:
     hidden: tuple[int, ...] = (128, 128)  # paper Table 2
@@ -118,15 +121,21 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     if len(obs) != len(G) or len(G) < 2:
         raise ConfigError(f"need at least 2 observations and one return per observation, got {len(obs)} and {len(G)}")
     mean, std = obs_stats(obs, cfg.normalize_states)
-    x = (obs - mean) / std
+    # One device copy of the data; minibatches and validation chunks are gathered from it by index.
+    x = jnp.asarray((obs - mean) / std if cfg.normalize_states else obs)
+    g = jnp.asarray(G, jnp.float32)
     rng = np.random.default_rng(seed)
     train_idx, val_idx = _split(G, cfg.holdout, rng)
     if len(val_idx) == 0:
         val_idx = train_idx  # too few points to hold any out: validate on the training set
-    x_train, g_train = jnp.asarray(x[train_idx]), jnp.asarray(G[train_idx], jnp.float32)
-    x_val, g_val = jnp.asarray(x[val_idx]), jnp.asarray(G[val_idx], jnp.float32)
+    train_dev = jnp.asarray(train_idx, jnp.int32)
     bs = min(cfg.batch_size, len(train_idx))
     n_batches = len(train_idx) // bs
+    # Validation in fixed chunks (padding weighted 0) bounds the activations' memory.
+    n_chunks = math.ceil(len(val_idx) / VAL_CHUNK)
+    pad = n_chunks * VAL_CHUNK - len(val_idx)
+    val_chunks = jnp.asarray(np.r_[val_idx, np.zeros(pad, int)].reshape(n_chunks, -1), jnp.int32)
+    val_weights = jnp.asarray(np.r_[np.ones(len(val_idx)), np.zeros(pad)].reshape(n_chunks, -1), jnp.float32)
 
     key = jax.random.PRNGKey(seed)
     key, init_key = jax.random.split(key)
@@ -136,7 +145,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
 
     def step(carry, batch_idx):
         params, opt_state = carry
-        loss, grads = jax.value_and_grad(envelope_loss)(params, x_train[batch_idx], g_train[batch_idx], cfg.K)
+        idx = train_dev[batch_idx]
+        loss, grads = jax.value_and_grad(envelope_loss)(params, x[idx], g[idx], cfg.K)
         updates, opt_state = opt.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), loss
 
@@ -147,7 +157,15 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
         (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), perm)
         return params, opt_state, losses.mean()
 
-    val_loss = jax.jit(lambda p: envelope_loss(p, x_val, g_val, cfg.K))
+    @jax.jit
+    def val_loss(params):
+        """The loss of eq. (3) over the hold-out set, summed chunk by chunk."""
+        def chunk(total, xs):
+            idx, w = xs
+            v = mlp(params, x[idx])[:, 0]
+            return total + jnp.sum(w * (v - g[idx]) ** 2 * jnp.where(v >= g[idx], 1.0, cfg.K)), None
+        total, _ = jax.lax.scan(chunk, jnp.float32(0.0), (val_chunks, val_weights))
+        return total / len(val_idx)
 
     best_params, best_loss, best_epoch, history = params, float(val_loss(params)), 0, []
     bar = tqdm(range(1, cfg.max_epochs + 1), desc="envelope", disable=not progress, leave=False)
