@@ -132,15 +132,23 @@ def cmd_collect(args) -> None:
     from bail.collect import CollectConfig, collect
     from bail.data import save_batch
 
-    if Path(args.out).suffix.lower() not in (".h5", ".hdf5", ".npz"):
-        raise ConfigError(f"{args.out}: output must end in .h5, .hdf5 or .npz")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".h5", ".hdf5", ".npz"):
+        raise ConfigError(f"{out}: output must end in .h5, .hdf5 or .npz")
+    if out.exists() and not args.resume:
+        raise ConfigError(f"{out}: already exists; choose another --out")
+    checkpoint = out.with_name(out.name + ".ckpt")
+    if args.resume and not checkpoint.exists():
+        print(f"no checkpoint {checkpoint}: starting from the beginning", file=sys.stderr)
     config = CollectConfig(env_id=args.env, agent=args.agent, noise=args.noise, steps=args.steps,
                            seed=args.seed)
-    batch = collect(config, progress=not args.quiet)
-    batch.attrs["command"] = " ".join(["bail", *sys.argv[1:]])
-    save_batch(batch, args.out)
+    batch = collect(config, progress=not args.quiet, checkpoint=checkpoint,
+                    checkpoint_every=args.checkpoint_every, resume=args.resume)
+    batch.attrs["command"] = " ".join(["bail", *(a for a in args.argv if a != "--resume")])
+    save_batch(batch, out)
+    checkpoint.unlink(missing_ok=True)
     stats = batch.attrs
-    print(f"wrote {len(batch)} transitions to {args.out}; final policy "
+    print(f"wrote {len(batch)} transitions to {out}; final policy "
           f"{stats['final_policy_mean']:.1f} ± {stats['final_policy_std']:.1f}")
 
 
@@ -202,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--steps", type=_positive, default=1_000_000)
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", required=True, help="output file (.h5, .hdf5 or .npz)")
+    c.add_argument("--checkpoint-every", type=_positive, default=20_000,
+                   help="steps between checkpoints (written to OUT.ckpt, removed at the end)")
+    c.add_argument("--resume", action="store_true", help="continue from OUT.ckpt after an interruption")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_collect)
 
@@ -218,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # argparse has printed its one line (or the help text)
         return int(e.code or 0)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     warnings.formatwarning = lambda msg, *_args, **_kw: f"bail: warning: {msg}\n"
     try:
         args.func(args)

@@ -15,7 +15,9 @@ continue its RNG) and the evaluation envs with ``seed + 100 + i`` at every evalu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -24,8 +26,9 @@ import bail
 from bail.agents import make_agent
 from bail.data.batch import Batch
 from bail.envs import env_spaces, make_env
-from bail.errors import ConfigError
+from bail.errors import CheckpointError, ConfigError
 from bail.evaluate import evaluate, single_thread_blas
+from bail.nets import load_tensors, save_tensors
 
 EVAL_SEED_OFFSET = 100  # evaluation envs use seed + 100 + i, as in Fujimoto et al.'s TD3/DDPG code
 
@@ -64,7 +67,9 @@ def final_policy_stats(eval_steps: list[int], eval_returns: list[float], steps: 
     return float(np.mean(window)), float(np.std(window))
 
 
-def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> Batch:
+def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
+            checkpoint: str | Path | None = None, checkpoint_every: int = 20_000,
+            resume: bool = False) -> Batch:
     """Train a behaviour agent for ``config.steps`` environment steps and return its whole replay
     buffer, in collection order, as a Batch (DESIGN 4.8).
 
@@ -73,6 +78,11 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> B
     batch ends with a flag. ``attrs`` records the configuration, the evaluation curve
     (``eval_steps``, ``eval_returns``: mean undiscounted return of ``eval_episodes`` episodes) and
     ``final_policy_mean`` / ``final_policy_std``.
+
+    With ``checkpoint``, the whole collection state (buffer so far, agent, random generators,
+    evaluations) is written atomically to that file at the first episode end after every
+    ``checkpoint_every`` steps; ``resume`` continues from it and returns exactly the batch of an
+    uninterrupted run.
     """
     c = config
     obs_dim, low, high = env_spaces(c.env_id)
@@ -82,22 +92,28 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> B
     agent = make_agent(c.agent, obs_dim, low, high, capacity=c.steps, seed=c.seed, chunk=chunk)
     rng = np.random.default_rng(c.seed)
 
-    observations = np.zeros((c.steps, obs_dim), np.float32)
-    actions = np.zeros((c.steps, act_dim), np.float32)
-    rewards = np.zeros(c.steps, np.float32)
-    next_observations = np.zeros((c.steps, obs_dim), np.float32)
-    terminals = np.zeros(c.steps, bool)
-    timeouts = np.zeros(c.steps, bool)
+    buf = {"observations": np.zeros((c.steps, obs_dim), np.float32),
+           "actions": np.zeros((c.steps, act_dim), np.float32),
+           "rewards": np.zeros(c.steps, np.float32),
+           "next_observations": np.zeros((c.steps, obs_dim), np.float32),
+           "terminals": np.zeros(c.steps, bool), "timeouts": np.zeros(c.steps, bool)}
+    observations, actions, rewards = buf["observations"], buf["actions"], buf["rewards"]
+    next_observations, terminals, timeouts = buf["next_observations"], buf["terminals"], buf["timeouts"]
     eval_steps: list[int] = []
     eval_returns: list[float] = []
 
-    bar = tqdm(total=c.steps, desc=f"collect {c.env_id} {c.agent} σ={c.noise}", unit="step",
+    obs, _ = env.reset(seed=c.seed)
+    t0 = 0
+    if resume and checkpoint is not None and Path(checkpoint).exists():
+        t0, eval_steps, eval_returns = _restore(Path(checkpoint), c, buf, agent, rng, env)
+        obs, _ = env.reset()
+    bar = tqdm(total=c.steps, initial=t0, desc=f"collect {c.env_id} {c.agent} σ={c.noise}", unit="step",
                disable=not progress)
+    next_checkpoint = (t0 // checkpoint_every + 1) * checkpoint_every
     try:
         with single_thread_blas():
-            obs, _ = env.reset(seed=c.seed)
-            episode_start = 0
-            for t in range(c.steps):
+            episode_start = t0
+            for t in range(t0, c.steps):
                 if t < c.start_steps:
                     action = rng.uniform(low, high).astype(np.float32)
                 else:
@@ -109,7 +125,8 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> B
                 obs = next_obs
 
                 last = t == c.steps - 1
-                if terminated or truncated or last:
+                episode_end = terminated or truncated or last
+                if episode_end:
                     timeouts[t] |= last and not terminated  # the run cut this episode short
                     ep = slice(episode_start, t + 1)
                     agent.add_episode(observations[ep], actions[ep], rewards[ep],
@@ -117,8 +134,6 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> B
                     agent.update(t + 1 - episode_start)  # as many updates as the episode had steps
                     bar.update(t + 1 - episode_start)
                     episode_start = t + 1
-                    if not last:
-                        obs, _ = env.reset()
 
                 if (t + 1) % c.eval_every == 0 or last:
                     result = evaluate(agent.policy(), c.env_id, c.eval_episodes,
@@ -126,6 +141,12 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> B
                     eval_steps.append(t + 1)
                     eval_returns.append(result.mean)
                     bar.set_postfix(eval_return=f"{result.mean:.1f}")
+
+                if episode_end and not last:
+                    if checkpoint is not None and t + 1 >= next_checkpoint:
+                        _save(Path(checkpoint), c, buf, t + 1, agent, rng, env, eval_steps, eval_returns)
+                        next_checkpoint = ((t + 1) // checkpoint_every + 1) * checkpoint_every
+                    obs, _ = env.reset()
     finally:
         bar.close()
         env.close()
@@ -139,3 +160,48 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True) -> B
         "version": bail.__version__,
     }
     return Batch(observations, actions, rewards, next_observations, terminals, timeouts, attrs)
+
+
+def _save(path: Path, c: CollectConfig, buf: dict[str, np.ndarray], t: int, agent, rng: np.random.Generator,
+          env, eval_steps: list[int], eval_returns: list[float]) -> None:
+    """One safetensors file: the first t transitions, the agent's state arrays and, as metadata,
+    the configuration, the random generators' states and the evaluations so far."""
+    tensors = {f"buffer/{k}": np.ascontiguousarray(v[:t]) for k, v in buf.items()}
+    tensors.update({f"agent/{i}": a for i, a in enumerate(agent.state_arrays())})
+    meta = {"config": json.dumps(asdict(c), sort_keys=True), "t": str(t),
+            "rng": json.dumps(rng.bit_generator.state), "env_rng": json.dumps(env.np_random.bit_generator.state),
+            "eval_steps": json.dumps(eval_steps), "eval_returns": json.dumps(eval_returns)}
+    save_tensors(path, tensors, meta)
+
+
+def _restore(path: Path, c: CollectConfig, buf: dict[str, np.ndarray], agent, rng: np.random.Generator,
+             env) -> tuple[int, list[int], list[float]]:
+    """Load a checkpoint written by :func:`_save` into the buffers, agent and generators; returns
+    (steps done, evaluation steps, evaluation returns). Raises CheckpointError if it does not
+    belong to this configuration or is damaged."""
+    tensors, meta = load_tensors(path)
+    try:
+        if json.loads(meta["config"]) != json.loads(json.dumps(asdict(c), sort_keys=True)):
+            raise CheckpointError(f"{path}: checkpoint was written by a different collect configuration")
+        t = int(meta["t"])
+        for k, v in buf.items():
+            saved = tensors[f"buffer/{k}"]
+            if saved.shape != (t,) + v.shape[1:]:
+                raise CheckpointError(f"{path}: buffer {k!r} has shape {saved.shape}, expected {(t,) + v.shape[1:]}")
+            v[:t] = saved
+        n_agent = sum(k.startswith("agent/") for k in tensors)
+        agent.load_state_arrays([tensors[f"agent/{i}"] for i in range(n_agent)])
+        rng.bit_generator.state = json.loads(meta["rng"])
+        env.np_random.bit_generator.state = json.loads(meta["env_rng"])
+        eval_steps, eval_returns = json.loads(meta["eval_steps"]), json.loads(meta["eval_returns"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise CheckpointError(f"{path}: damaged collect checkpoint ({e})") from None
+    # Re-fill the agent's replay buffer episode by episode, exactly as it was filled.
+    ends = np.flatnonzero(buf["terminals"][:t] | buf["timeouts"][:t])
+    start = 0
+    for end in ends:
+        ep = slice(start, end + 1)
+        agent.add_episode(buf["observations"][ep], buf["actions"][ep], buf["rewards"][ep],
+                          buf["next_observations"][ep], buf["terminals"][ep])
+        start = end + 1
+    return t, eval_steps, eval_returns

@@ -33,6 +33,12 @@ class Agent(Protocol):
     def policy(self) -> Policy:
         """The deterministic policy as exported NumPy weights."""
 
+    def state_arrays(self) -> list[np.ndarray]:
+        """Every array of the training state, for checkpoints (not the replay buffer)."""
+
+    def load_state_arrays(self, arrays: list[np.ndarray]) -> None:
+        """Restore a state saved by ``state_arrays``."""
+
 
 AGENTS: dict[str, type] = {"ddpg": DDPG}
 

@@ -233,6 +233,20 @@ class DDPG:
         self._policy = self._export()
         return {k: float(v) for k, v in losses.items()}
 
+    def state_arrays(self) -> list[np.ndarray]:
+        """Host copies of every array of the training state (networks, targets, optimisers, key),
+        for checkpoints; the replay buffer is not included (the collector re-adds it)."""
+        return [np.array(leaf) for leaf in jax.tree.leaves(self.state)]
+
+    def load_state_arrays(self, arrays: list[np.ndarray]) -> None:
+        """Restore the training state saved by :meth:`state_arrays` (sizes must match)."""
+        leaves, treedef = jax.tree.flatten(self.state)
+        if [np.size(a) for a in arrays] != [leaf.size for leaf in leaves]:
+            raise ValueError("saved agent state does not match this agent's networks")
+        self.state = jax.tree.unflatten(treedef, [jnp.asarray(a, leaf.dtype).reshape(leaf.shape)
+                                                  for a, leaf in zip(arrays, leaves)])
+        self._policy = self._export()
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action μ(s) for one observation (or a batch), computed in NumPy."""
         return self._policy(obs)
