@@ -63,23 +63,23 @@ def bench_bc(n=5000, seeds=1) -> float:
     import jax.numpy as jnp
     from bail.imitation import BCConfig, _bc_program
     b = hopper_like(100_000)
-    init, run = _bc_program(jnp.asarray(b.observations), jnp.asarray(b.actions), -np.ones(3, np.float32),
-                            np.ones(3, np.float32), BCConfig())
+    x, y = jnp.asarray(b.observations), jnp.asarray(b.actions)
+    init, run = _bc_program(11, 3, -np.ones(3, np.float32), np.ones(3, np.float32), BCConfig())
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     state = jax.vmap(init)(keys)
-    f = jax.jit(jax.vmap(run, in_axes=(0, 0, None)), static_argnums=2)
-    jax.block_until_ready(f(state, keys, n))
-    return timed(lambda: jax.block_until_ready(f(state, keys, n)), 2) / n
+    f = jax.jit(jax.vmap(run, in_axes=(0, 0, None, None, None)), static_argnums=4)
+    jax.block_until_ready(f(state, keys, x, y, n))
+    return timed(lambda: jax.block_until_ready(f(state, keys, x, y, n)), 2) / n
 
 
 def bench_envelope_epoch(m: int) -> float:
-    """Seconds per envelope epoch (128×128, minibatch 1000) on m samples (80 % train)."""
+    """Seconds per envelope epoch (128×128, minibatch 1000, 80 % train) on m samples: the median
+    of epochs 2–5 (epoch 1 includes compilation)."""
     from bail.envelope import fit_envelope
     b = hopper_like(m)
     G = np.random.default_rng(1).normal(size=m)
-    t1 = time.perf_counter(); fit_envelope(b.observations, G, max_epochs=1, clip=False); t1 = time.perf_counter() - t1
-    t4 = time.perf_counter(); fit_envelope(b.observations, G, max_epochs=4, patience=99, clip=False); t4 = time.perf_counter() - t4
-    return (t4 - t1) / 3
+    env = fit_envelope(b.observations, G, max_epochs=5, patience=99, clip=False)
+    return float(np.median([h["seconds"] for h in env.history[1:]]))
 
 
 def bench_ddpg(n=2000) -> float:

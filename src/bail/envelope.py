@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, replace
 
 import jax
@@ -43,7 +44,7 @@ class Envelope:
     obs_std: np.ndarray
     clip: float | None
     config: EnvelopeConfig
-    history: list[dict[str, float]]  # per epoch: train and validation loss
+    history: list[dict[str, float]]  # per epoch: train and validation loss, wall seconds
     best_epoch: int
 
     def values(self, observations: np.ndarray) -> np.ndarray:
@@ -143,22 +144,23 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     opt = optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.lr))
     opt_state = opt.init(params)
 
-    def step(carry, batch_idx):
-        params, opt_state = carry
-        idx = train_dev[batch_idx]
-        loss, grads = jax.value_and_grad(envelope_loss)(params, x[idx], g[idx], cfg.K)
-        updates, opt_state = opt.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), loss
-
+    # The data are arguments, not closed-over constants: XLA would copy constants into the program.
     @jax.jit
-    def epoch(params, opt_state, key):
+    def epoch(params, opt_state, key, x, g, train_dev):
         """One pass over shuffled training minibatches as a lax.scan; returns the mean train loss."""
-        perm = jax.random.permutation(key, len(train_idx))[: n_batches * bs].reshape(n_batches, bs)
+        def step(carry, batch_idx):
+            params, opt_state = carry
+            idx = train_dev[batch_idx]
+            loss, grads = jax.value_and_grad(envelope_loss)(params, x[idx], g[idx], cfg.K)
+            updates, opt_state = opt.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), loss
+
+        perm = jax.random.permutation(key, train_dev.shape[0])[: n_batches * bs].reshape(n_batches, bs)
         (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), perm)
         return params, opt_state, losses.mean()
 
     @jax.jit
-    def val_loss(params):
+    def val_loss(params, x, g, val_chunks, val_weights):
         """The loss of eq. (3) over the hold-out set, summed chunk by chunk."""
         def chunk(total, xs):
             idx, w = xs
@@ -167,13 +169,17 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
         total, _ = jax.lax.scan(chunk, jnp.float32(0.0), (val_chunks, val_weights))
         return total / len(val_idx)
 
-    best_params, best_loss, best_epoch, history = params, float(val_loss(params)), 0, []
+    val_data = (x, g, val_chunks, val_weights)
+
+    best_params, best_loss, best_epoch, history = params, float(val_loss(params, *val_data)), 0, []
     bar = tqdm(range(1, cfg.max_epochs + 1), desc="envelope", disable=not progress, leave=False)
     for ep in bar:
+        tic = time.perf_counter()
         key, k = jax.random.split(key)
-        params, opt_state, train_loss = epoch(params, opt_state, k)
-        vl = float(val_loss(params))
-        history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl})
+        params, opt_state, train_loss = epoch(params, opt_state, k, x, g, train_dev)
+        vl = float(val_loss(params, *val_data))
+        history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl,
+                        "seconds": time.perf_counter() - tic})
         bar.set_postfix(val_loss=f"{vl:.4g}")
         if vl < best_loss:
             best_params, best_loss, best_epoch = params, vl, ep

@@ -39,25 +39,26 @@ def _prepare(observations, act_low, act_high, config: BCConfig):
     return (obs - mean) / std, mean, std, np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
 
 
-def _bc_program(x: jax.Array, y: jax.Array, low: np.ndarray, high: np.ndarray, config: BCConfig):
-    """The pure functions of one BC run on device data: ``init(key) -> state`` and
-    ``run(state, key, n) -> (state, mean loss)`` for n updates as one ``lax.scan``. Both can be
-    ``vmap``ped over seeds."""
+def _bc_program(obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray, config: BCConfig):
+    """The pure functions of one BC run: ``init(key) -> state`` and
+    ``run(state, key, x, y, n) -> (state, mean loss)`` for n updates on device data (x, y) as one
+    ``lax.scan``. The data are arguments, never closed-over constants (XLA would copy those into
+    the compiled program). Both functions can be ``vmap``ped over seeds."""
     centre, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
     opt = optax.adam(config.lr)
 
     def init(key):
-        params = init_mlp(key, [x.shape[1], *config.hidden, y.shape[1]])
+        params = init_mlp(key, [obs_dim, *config.hidden, act_dim])
         return params, opt.init(params)
 
-    def step(state, k):
-        params, opt_state = state
-        idx = jax.random.randint(k, (config.batch_size,), 0, x.shape[0])
-        loss, grads = jax.value_and_grad(bc_loss)(params, x[idx], y[idx], centre, half)
-        upd, opt_state = opt.update(grads, opt_state, params)
-        return (optax.apply_updates(params, upd), opt_state), loss
+    def run(state, key, x, y, n):
+        def step(state, k):
+            params, opt_state = state
+            idx = jax.random.randint(k, (config.batch_size,), 0, x.shape[0])
+            loss, grads = jax.value_and_grad(bc_loss)(params, x[idx], y[idx], centre, half)
+            upd, opt_state = opt.update(grads, opt_state, params)
+            return (optax.apply_updates(params, upd), opt_state), loss
 
-    def run(state, key, n):
         state, losses = jax.lax.scan(step, state, jax.random.split(key, n))
         return state, losses.mean()
 
@@ -96,7 +97,8 @@ def train_bc(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray,
     and gives bit-for-bit the run that was not interrupted. Returns the final policy.
     """
     x, mean, std, low, high = _prepare(observations, act_low, act_high, config)
-    init, run = _bc_program(jnp.asarray(x), jnp.asarray(actions, jnp.float32), low, high, config)
+    x, y = jnp.asarray(x), jnp.asarray(actions, jnp.float32)
+    init, run = _bc_program(x.shape[1], y.shape[1], low, high, config)
     run = jax.jit(run, static_argnames="n")
     init_key, key = jax.random.split(jax.random.PRNGKey(seed))
     state = init(init_key)
@@ -112,7 +114,7 @@ def train_bc(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarray,
     while done < updates:
         n = min(eval_every - done % eval_every, updates - done)
         key, k = jax.random.split(key)
-        state, loss = run(state, k, n=n)
+        state, loss = run(state, k, x, y, n=n)
         done += n
         if on_eval is not None:
             snapshot = BCState(done, np.asarray(key), [np.asarray(v) for v in jax.tree.leaves(state)])
@@ -126,11 +128,12 @@ def train_bc_seeds(observations: np.ndarray, actions: np.ndarray, act_low: np.nd
     """``train_bc`` for several seeds at once, ``vmap``ped into one program; returns one policy
     per seed, the same as separate ``train_bc`` runs with ``eval_every >= updates`` up to float rounding."""
     x, mean, std, low, high = _prepare(observations, act_low, act_high, config)
-    init, run = _bc_program(jnp.asarray(x), jnp.asarray(actions, jnp.float32), low, high, config)
+    x, y = jnp.asarray(x), jnp.asarray(actions, jnp.float32)
+    init, run = _bc_program(x.shape[1], y.shape[1], low, high, config)
     split = jax.vmap(jax.random.split)
     keys = split(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))  # the same keys as train_bc
     state = jax.vmap(init)(keys[:, 0])
-    run_all = jax.jit(jax.vmap(run, in_axes=(0, 0, None)), static_argnums=2)
-    state, _ = run_all(state, split(keys[:, 1])[:, 1], updates)
+    run_all = jax.jit(jax.vmap(run, in_axes=(0, 0, None, None, None)), static_argnums=4)
+    state, _ = run_all(state, split(keys[:, 1])[:, 1], x, y, updates)
     return [Policy(to_numpy(jax.tree.map(lambda a, i=i: a[i], state[0])), mean, std, low, high)
             for i in range(len(seeds))]
