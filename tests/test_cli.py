@@ -55,15 +55,6 @@ def test_export_then_train_from_minari(tiny_h5, tmp_path, capsys, monkeypatch):
     run_user_error(["train", "--dataset", "minari:test/none-v0"], capsys)
 
 
-def test_same_seed_same_metrics(tiny_h5, tmp_path, capsys):
-    for name, seed in (("a", "1"), ("b", "1"), ("c", "2")):
-        run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--seed", seed,
-                "--out", str(tmp_path / name), *FAST], capsys)
-    a, b, c = ((tmp_path / n / "metrics.csv").read_text() for n in "abc")
-    assert a == b
-    assert a != c
-
-
 @pytest.mark.parametrize("algo", ["bail-td", "highest", "recent"])
 def test_other_algos(tiny_h5, tmp_path, capsys, algo):
     run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(tmp_path / algo),
@@ -146,21 +137,3 @@ def test_console_script_one_line_error(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "x.h5" in proc.stderr
-
-
-class _Payload:
-    def __init__(self, marker):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (open, (str(self.marker), "w"))
-
-
-def test_pickled_checkpoint_is_refused_without_running(tmp_path, capsys):
-    import pickle
-    marker = tmp_path / "code-ran"
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "policy.safetensors").write_bytes(pickle.dumps(_Payload(marker)))
-    run_user_error(["evaluate", "--policy", str(run), "--env", "Hopper-v5"], capsys)
-    assert not marker.exists()

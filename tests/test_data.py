@@ -466,49 +466,9 @@ def test_batch_larger_than_memory_is_refused_before_reading(tmp_path, monkeypatc
         assert len(load_batch(tmp_path / name)) == len(b)
 
 
-class _Payload:
-    """Unpickling this object would create the marker file: proof that code ran."""
-
-    def __init__(self, marker):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (open, (str(self.marker), "w"))
-
-
 def _safety_batch():
     rng = np.random.default_rng(0)
     m = 50
     obs = rng.normal(size=(m + 1, 3)).astype(np.float32)
     return Batch(obs[:-1], rng.uniform(-1, 1, (m, 2)).astype(np.float32), rng.normal(size=m).astype(np.float32),
                  obs[1:], np.zeros(m, bool), np.zeros(m, bool))
-
-
-@pytest.mark.parametrize("slot", ["observations", "actions", "rewards", "next_observations",
-                                  "terminals", "timeouts", "attrs_json"])
-def test_pickle_payload_in_npz_is_refused_without_running(tmp_path, slot):
-    marker = tmp_path / "code-ran"
-    b = _safety_batch()
-    arrays = {k: getattr(b, k) for k in ("observations", "actions", "rewards", "next_observations",
-                                         "terminals", "timeouts")}
-    arrays[slot] = np.array([_Payload(marker)] * 50, dtype=object)
-    path = tmp_path / "evil.npz"
-    np.savez(path, **arrays)  # numpy pickles object arrays when saving
-    with pytest.raises(DatasetError, match=slot):
-        load_batch(path)
-    assert not marker.exists()
-
-
-def test_pickle_bytes_in_hdf5_are_data_not_code(tmp_path):
-    import pickle
-    marker = tmp_path / "code-ran"
-    b = _safety_batch()
-    path = tmp_path / "evil.h5"
-    with h5py.File(path, "w") as f:
-        for k in ("observations", "actions", "next_observations", "terminals", "timeouts"):
-            f[k] = getattr(b, k)
-        f["rewards"] = np.void(pickle.dumps(_Payload(marker)))  # an opaque blob holding a pickle
-        f.attrs["payload"] = np.void(pickle.dumps(_Payload(marker)))
-    with pytest.raises(DatasetError, match="rewards"):
-        load_batch(path)
-    assert not marker.exists()

@@ -1,0 +1,30 @@
+"""Same seed, same result; different seed, different result (train and collect, on CPU)."""
+
+import numpy as np
+
+from bail.cli import main
+from bail.collect import CollectConfig, collect
+from bail.nets import load_tensors
+
+FAST = ["--updates", "200", "--eval-every", "100", "--episodes", "2", "--quiet"]
+
+
+def test_train_same_seed_same_metrics_and_parameters(tiny_h5, tmp_path, capsys):
+    for name, seed in (("a", "1"), ("b", "1"), ("c", "2")):
+        assert main(["train", "--dataset", str(tiny_h5), "--seed", seed, "--out", str(tmp_path / name), *FAST]) == 0
+    a, b, c = ((tmp_path / n / "metrics.csv").read_text() for n in "abc")
+    assert a == b
+    assert a != c
+    pa, pb, pc = (load_tensors(tmp_path / n / "policy.safetensors")[0] for n in "abc")
+    assert all(np.array_equal(pa[k], pb[k]) for k in pa)
+    assert not all(np.array_equal(pa[k], pc[k]) for k in pa)
+
+
+def test_collect_same_seed_same_buffer():
+    cfg = dict(steps=700, start_steps=300, eval_every=700, eval_episodes=1)
+    a, b = (collect(CollectConfig(seed=5, **cfg), progress=False) for _ in range(2))
+    c = collect(CollectConfig(seed=6, **cfg), progress=False)
+    for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
+    assert not np.array_equal(a.observations, c.observations)
+    assert a.attrs["eval_returns"] == b.attrs["eval_returns"]
