@@ -13,6 +13,8 @@ from bail.data import Batch, export_minari, load_batch, save_batch, validate_bat
 from bail.data.batch import KEYS
 from bail.errors import DatasetError, EnvError
 
+from conftest import hopper_like_batch
+
 ATTRS = {"env_id": "Hopper-v5", "agent": "ddpg", "noise": 0.5, "seed": 3, "steps": 1000,
          "flag": True, "stats": {"return_mean": 1.5, "lengths": [3, 4]}, "none": None,
          "tags": ["a", "b"]}
@@ -456,7 +458,7 @@ def test_invalid_batch_is_not_written(tmp_path):
 
 def test_batch_larger_than_memory_is_refused_before_reading(tmp_path, monkeypatch):
     import bail.data.io as io_mod
-    b = _safety_batch()
+    b = hopper_like_batch(m=50)
     for name in ("big.h5", "big.npz"):
         save_batch(b, tmp_path / name)
         monkeypatch.setattr(io_mod, "available_memory", lambda: 1000)
@@ -464,11 +466,3 @@ def test_batch_larger_than_memory_is_refused_before_reading(tmp_path, monkeypatc
             load_batch(tmp_path / name)
         monkeypatch.setattr(io_mod, "available_memory", lambda: None)
         assert len(load_batch(tmp_path / name)) == len(b)
-
-
-def _safety_batch():
-    rng = np.random.default_rng(0)
-    m = 50
-    obs = rng.normal(size=(m + 1, 3)).astype(np.float32)
-    return Batch(obs[:-1], rng.uniform(-1, 1, (m, 2)).astype(np.float32), rng.normal(size=m).astype(np.float32),
-                 obs[1:], np.zeros(m, bool), np.zeros(m, bool))
