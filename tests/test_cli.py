@@ -41,7 +41,7 @@ def test_train_evaluate_envelope(tiny_h5, tmp_path, capsys):
     assert len((run / "metrics.csv").read_text().splitlines()) == 3
     assert "Hopper-v5: return" in run_ok(["evaluate", "--policy", str(run), "--episodes", "2"], capsys)
     out = run_ok(["envelope", "--dataset", str(tiny_h5), "--out", str(tmp_path / "e.png"), "--quiet"], capsys)
-    assert "fraction of points with V >= G" in out and "clipping value C" in out
+    assert "fraction of points above the envelope (G > V)" in out and "clipping value C" in out
     assert (tmp_path / "e.png").stat().st_size > 10_000
 
 

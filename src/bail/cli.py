@@ -95,7 +95,8 @@ def cmd_envelope(args) -> None:
     V = env.values(batch.observations)
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
     print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
-    print(f"fraction of points with V >= G: {np.mean(V >= G):.4f}")
+    print(f"fraction of points above the envelope (G > V): {np.mean(G > V):.4f} "
+          f"(the envelope lies at or above {np.mean(V >= G):.2%} of the points)")
     print("clipping value C: " + ("off" if env.clip is None else f"{env.clip:.3f}"))
     print(f"plot: {args.out}")
 
