@@ -4,7 +4,8 @@ scaling. Prints one table and writes bench/results/<date>.json.
     python bench/run.py               # everything (about 15 minutes on 2 cores)
     python bench/run.py --skip-torch  # without the PyTorch reference
 The PyTorch reference runs bench/torch_reference.py with the interpreter given by --torch-python
-(default: this one); install torch there first (`pip install torch==2.13.0`).
+(default: this one); install torch there first (`pip install torch==2.13.0`). With
+--d3rlpy-python, bench/d3rlpy_reference.py measures d3rlpy's BC in that interpreter.
 """
 
 from __future__ import annotations
@@ -156,6 +157,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--skip-torch", action="store_true")
     p.add_argument("--torch-python", default=sys.executable)
+    p.add_argument("--d3rlpy-python", help="interpreter with d3rlpy installed, for its BC figure")
     p.add_argument("--pipeline-updates", type=int, default=100_000)
     args = p.parse_args()
 
@@ -179,6 +181,9 @@ def main() -> None:
     if not args.skip_torch:
         out = subprocess.run([args.torch_python, str(HERE / "torch_reference.py")], capture_output=True, text=True)
         r["torch"] = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"error": out.stderr[-500:]}
+    if args.d3rlpy_python:
+        out = subprocess.run([args.d3rlpy_python, str(HERE / "d3rlpy_reference.py")], capture_output=True, text=True)
+        r["d3rlpy"] = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"error": out.stderr[-500:]}
 
     report(r)
     path = HERE / "results" / f"{r['date']}.json"
@@ -202,6 +207,9 @@ def report(r: dict) -> None:
     for name, *cols in rows:
         print(f"{name:34} {cols[0]:>12} {cols[1]:>14} {cols[2]:>10}  {cols[3]}")
     p1, p4, s = r["pipeline_1M"], r["scaling"]["pipeline_4M_memory"], r["scaling"]
+    if "bc_update_s" in r.get("d3rlpy", {}):
+        print(f"d3rlpy {r['d3rlpy']['d3rlpy']} BC update: {r['d3rlpy']['bc_update_s'] * 1e3:.3f} ms "
+              f"({r['d3rlpy']['bc_update_s'] / o['bc_update_s']:.1f}× ours)")
     print(f"\nBC updates/s: {o['bc_updates_per_s']:.0f}; 5 vmapped seeds: "
           f"{s['bc_5_seeds_vmap_s_per_update'] / o['bc_update_s']:.2f}× the time of one seed")
     print(f"BAIL pipeline on 1 M transitions: {p1['total_s']:.1f} s (selection {p1['selection_s']:.1f} s, "
