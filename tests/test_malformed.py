@@ -136,6 +136,7 @@ def test_one_transition_is_a_clean_error(tmp_path, capsys):
     assert len(load_batch(path)) == 1
     assert main(["train", "--dataset", str(path), "--env", "Hopper-v5", "--out", str(tmp_path / "r"), *TINY]) == 2
     assert "at least 2" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.parametrize("damage", ["missing", "tampered", "wrong-shapes"])

@@ -159,16 +159,15 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     if config.updates < 1 or config.eval_every < 1 or config.eval_episodes < 1:
         raise ConfigError("--updates, --eval-every and --episodes must be positive")
     batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
-    if not resume:
+    start = time.perf_counter()
+    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
+    selected = int(sel.mask.sum())
+    mask_hash = hashlib.sha256(np.packbits(sel.mask).tobytes()).hexdigest()
+    if not resume:  # written once the inputs have proved usable, before any result
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
                                          "resolved_dataset": config.dataset or str(shipped_batch_path()),
                                          "bail_version": bail.__version__})
-    start = time.perf_counter()
-
-    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
-    selected = int(sel.mask.sum())
-    mask_hash = hashlib.sha256(np.packbits(sel.mask).tobytes()).hexdigest()
     if sel.envelope is not None:
         env = sel.envelope
         write_json(out / "envelope.json", {
