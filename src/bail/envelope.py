@@ -53,10 +53,13 @@ class Envelope:
                for i in range(0, len(observations), 65536)]
         return np.concatenate(out).astype(np.float64) if out else np.zeros(0)
 
+    def clipped(self, values: np.ndarray) -> np.ndarray:
+        """min(V, C) of already computed values (V itself when clipping is off)."""
+        return values if self.clip is None else np.minimum(values, self.clip)
+
     def clipped_values(self, observations: np.ndarray) -> np.ndarray:
-        """min(V(s), C): the values BAIL selects with (V itself when clipping is off)."""
-        v = self.values(observations)
-        return v if self.clip is None else np.minimum(v, self.clip)
+        """min(V(s), C): the values BAIL selects with."""
+        return self.clipped(self.values(observations))
 
 
 def envelope_loss(params: Params, obs: jax.Array, returns: jax.Array, K: float) -> jax.Array:

@@ -62,17 +62,15 @@ class TrainConfig:
 
 def config_from_dict(d: dict) -> TrainConfig:
     """Rebuild a TrainConfig from its config.json form (extra keys, such as resolved paths, ignored)."""
+    nested = {"selection": SelectionConfig, "envelope": EnvelopeConfig, "bc": BCConfig}
+
     def build(cls, values):
         kwargs = {}
         for f in fields(cls):
             if f.name in values:
                 v = values[f.name]
-                if f.name == "envelope":
-                    v = build(EnvelopeConfig, v)
-                elif f.name == "selection":
-                    v = build(SelectionConfig, v)
-                elif f.name == "bc":
-                    v = build(BCConfig, v)
+                if f.name in nested:
+                    v = build(nested[f.name], v)
                 elif isinstance(v, list):
                     v = tuple(v)
                 kwargs[f.name] = v

@@ -60,7 +60,7 @@ def select_pairs(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConfig
     # Step 2: the upper envelope of eq. (3), fitted with early stopping, clipped by appendix B.3.
     envelope = fit_envelope(batch.observations, G, seed=seed, progress=progress, config=cfg.envelope)
     V = envelope.values(batch.observations)
-    V_clipped = V if envelope.clip is None else np.minimum(V, envelope.clip)
+    V_clipped = envelope.clipped(V)
     # Step 3: keep the pairs near the envelope, eq. (4) or (5).
     if rule == "border":
         mask = select("border", returns=G, values=V_clipped, fraction=cfg.fraction)
