@@ -137,3 +137,16 @@ def test_console_script_one_line_error(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "x.h5" in proc.stderr
+
+
+@pytest.mark.parametrize("algo, losses", [("bcq", "critic_loss,actor_loss,vae_loss"),
+                                          ("progressive", "bc_loss,envelope_loss")])
+def test_train_and_evaluate_bcq_and_progressive(tiny_h5, tmp_path, capsys, algo, losses):
+    out = tmp_path / algo
+    assert main(["train", "--dataset", str(tiny_h5), "--algo", algo, "--updates", "20", "--eval-every", "10",
+                 "--episodes", "1", "--out", str(out), "--quiet"]) == 0
+    lines = (out / "metrics.csv").read_text().splitlines()
+    assert lines[0] == f"update,return_mean,return_std,normalized_mean,normalized_std,{losses},selected"
+    assert len(lines) == 3
+    assert main(["evaluate", "--policy", str(out), "--episodes", "2"]) == 0
+    assert "Hopper-v5: return" in capsys.readouterr().out

@@ -14,7 +14,7 @@ def test_bc_fits_and_reports_every_n_updates():
     obs, act = linear_task()
     calls = []
     policy = train_bc(obs, act, np.full(2, -1.0), np.full(2, 3.0), updates=2500, eval_every=1000,
-                      seed=0, on_eval=lambda u, p, loss, state: calls.append((u, loss)))
+                      seed=0, on_eval=lambda u, p, loss, state: calls.append((u, loss["bc_loss"])))
     assert [u for u, _ in calls] == [1000, 2000, 2500]
     assert calls[-1][1] < calls[0][1]
     pred = policy(obs)
@@ -42,12 +42,12 @@ def test_vmapped_seeds_match_single_runs():
 
 
 def test_resume_from_saved_state_is_bitwise_identical():
-    from bail.imitation import BCState
+    from bail.loop import TrainState
     obs, act = linear_task(3, m=300)
     lo, hi = -np.ones(2), 3 * np.ones(2)
     states = {}
     full = train_bc(obs, act, lo, hi, updates=90, eval_every=30, seed=1,
-                    on_eval=lambda u, p, loss, s: states.__setitem__(u, BCState.from_tensors(s.tensors())))
+                    on_eval=lambda u, p, loss, s: states.__setitem__(u, TrainState.from_tensors(s.tensors())))
     resumed = train_bc(obs, act, lo, hi, updates=90, eval_every=30, seed=1, resume=states[30])
     for a, b in zip(full.layers, resumed.layers):
         np.testing.assert_array_equal(a["w"], b["w"])

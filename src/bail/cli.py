@@ -35,6 +35,16 @@ def _positive(text: str) -> int:
     return value
 
 
+def _non_negative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
 def _fraction(text: str) -> float:
     try:
         value = float(text)
@@ -56,6 +66,7 @@ def _default_out(dataset: str | None, algo: str, seed: int) -> Path:
 
 def cmd_train(args) -> None:
     from bail.algos.bail import SelectionConfig
+    from bail.algos.progressive import ProgressiveConfig
     from bail.envelope import EnvelopeConfig
     from bail.train import TrainConfig, train
 
@@ -63,7 +74,8 @@ def cmd_train(args) -> None:
                                 envelope=replace(EnvelopeConfig(), clip=not args.no_clip))
     config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
                          eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
-                         clip_actions=args.clip_actions, selection=selection)
+                         clip_actions=args.clip_actions, selection=selection,
+                         progressive=ProgressiveConfig(fraction=args.fraction))
     if args.resume and not args.out:
         raise ConfigError("--resume needs --out, the run directory to continue")
     out = Path(args.out) if args.out else _default_out(args.dataset, args.algo, args.seed)
@@ -106,11 +118,12 @@ def cmd_evaluate(args) -> None:
 
     from bail.envs import env_spaces
     from bail.evaluate import evaluate
-    from bail.nets import Policy, load_tensors
+    from bail.nets import load_tensors
+    from bail.train import load_policy
 
     path = Path(args.policy)
     ckpt = path / "policy.safetensors" if path.is_dir() else path
-    policy = Policy.load(ckpt)
+    policy = load_policy(ckpt)
     env_id = args.env or load_tensors(ckpt)[1].get("env_id") or None
     if env_id is None and (ckpt.parent / "config.json").is_file():
         try:
@@ -120,8 +133,8 @@ def cmd_evaluate(args) -> None:
     if not env_id:
         raise ConfigError(f"{ckpt}: no environment stored with the policy; pass --env")
     obs_dim, _, _ = env_spaces(env_id)
-    if policy.obs_mean.shape[0] != obs_dim:
-        raise CheckpointError(f"{ckpt}: policy takes {policy.obs_mean.shape[0]}-dim observations "
+    if policy.obs_dim != obs_dim:
+        raise CheckpointError(f"{ckpt}: policy takes {policy.obs_dim}-dim observations "
                               f"but {env_id} has {obs_dim}")
     res = evaluate(policy, env_id, episodes=args.episodes, seed=args.seed)
     norm = "" if res.normalized_mean is None else (
@@ -130,27 +143,43 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_collect(args) -> None:
-    from bail.collect import CollectConfig, collect
-    from bail.data import save_batch
+    from bail.collect import CollectConfig, collect_to_file
 
     out = Path(args.out)
-    if out.suffix.lower() not in (".h5", ".hdf5", ".npz"):
-        raise ConfigError(f"{out}: output must end in .h5, .hdf5 or .npz")
     if out.exists() and not args.resume:
         raise ConfigError(f"{out}: already exists; choose another --out")
     checkpoint = out.with_name(out.name + ".ckpt")
     if args.resume and not checkpoint.exists():
         print(f"no checkpoint {checkpoint}: starting from the beginning", file=sys.stderr)
     config = CollectConfig(env_id=args.env, agent=args.agent, noise=args.noise, steps=args.steps,
-                           seed=args.seed)
-    batch = collect(config, progress=not args.quiet, checkpoint=checkpoint,
-                    checkpoint_every=args.checkpoint_every, resume=args.resume)
-    batch.attrs["command"] = " ".join(["bail", *(a for a in args.argv if a != "--resume")])
-    save_batch(batch, out)
-    checkpoint.unlink(missing_ok=True)
-    stats = batch.attrs
+                           seed=args.seed, start_steps=args.start_steps)
+    batch = collect_to_file(config, out, progress=not args.quiet, checkpoint_every=args.checkpoint_every,
+                            resume=args.resume,
+                            command=" ".join(["bail", *(a for a in args.argv if a != "--resume")]))
     print(f"wrote {len(batch)} transitions to {out}; final policy "
-          f"{stats['final_policy_mean']:.1f} ± {stats['final_policy_std']:.1f}")
+          f"{batch.attrs['final_policy_mean']:.1f} ± {batch.attrs['final_policy_std']:.1f}")
+
+
+def cmd_sweep(args) -> None:
+    from bail.experiments.grid import read_sweep
+    from bail.experiments.runner import raise_on_failures, run_sweep
+
+    sweep = read_sweep(args.config, args.out)
+    out = Path(args.out) if args.out else Path("runs") / sweep.name
+    summary = run_sweep(sweep, out, backend=args.backend, workers=args.workers, address=args.address,
+                        log=lambda line: print(line, flush=True))
+    print(f"sweep {sweep.name}: ran {summary.ran} cells, {summary.skipped} were already finished; "
+          f"results in {out} (make the table and figures with: bail report {out})")
+    raise_on_failures(summary)
+
+
+def cmd_report(args) -> None:
+    from bail.experiments.report import report
+
+    written = report(args.experiment, args.out)
+    print(f"wrote {len(written)} files to {written[0].parent}:")
+    for path in written:
+        print(f"  {path.name}")
 
 
 def cmd_export(args) -> None:
@@ -164,16 +193,17 @@ def cmd_export(args) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from bail import __version__
+    from bail.train import ALGOS
 
     p = _Parser(prog="bail", description="Best-Action Imitation Learning for batch deep RL.")
     p.add_argument("--version", action="version", version=f"bail {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    t = sub.add_parser("train", help="train a policy from a batch (BAIL, BAIL-TD, BC, naive selections)")
+    t = sub.add_parser("train", help="train a policy from a batch (BAIL and its variants, BC, BCQ)")
     t.add_argument("--dataset", help="batch file (.h5/.npz) or minari:<id>; default: the shipped Hopper batch")
-    t.add_argument("--algo", default="bail", choices=["bail", "bail-td", "bc", "highest", "recent"])
+    t.add_argument("--algo", default="bail", choices=list(ALGOS))
     t.add_argument("--env", help="Gymnasium env id; default: the one stored with the dataset")
-    t.add_argument("--updates", type=_positive, default=100_000, help="BC updates (default 100000)")
+    t.add_argument("--updates", type=_positive, default=100_000, help="policy updates (default 100000)")
     t.add_argument("--eval-every", type=_positive, default=5_000, help="updates between evaluations")
     t.add_argument("--episodes", type=_positive, default=10, help="evaluation episodes")
     t.add_argument("--seed", type=int, default=0)
@@ -206,9 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("collect", help="train a behaviour agent and record its replay buffer")
     c.add_argument("--env", default="Hopper-v5")
-    c.add_argument("--agent", default="ddpg", choices=["ddpg"])
+    c.add_argument("--agent", default="ddpg", choices=["ddpg", "sac", "td3"])
     c.add_argument("--noise", type=float, default=0.5, help="exploration noise σ")
     c.add_argument("--steps", type=_positive, default=1_000_000)
+    c.add_argument("--start-steps", type=_non_negative, default=None,
+                   help="uniformly random steps first (default: the agent's, ddpg 1000, sac 10000, td3 25000)")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", required=True, help="output file (.h5, .hdf5 or .npz)")
     c.add_argument("--checkpoint-every", type=_positive, default=20_000,
@@ -216,6 +248,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--resume", action="store_true", help="continue from OUT.ckpt after an interruption")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_collect)
+
+    w = sub.add_parser("sweep", help="run a grid of batches × algorithms × seeds (resumable)")
+    w.add_argument("--config", required=True, help="sweep TOML file, e.g. experiments/quick.toml")
+    w.add_argument("--out", help="sweep directory (default runs/<name>)")
+    w.add_argument("--backend", choices=["local", "ray"], default="local")
+    w.add_argument("--workers", type=_positive, default=1,
+                   help="local worker processes, each pinned to a core (default 1: this process)")
+    w.add_argument("--address", help="Ray cluster address for --backend ray (default: a local Ray instance)")
+    w.set_defaults(func=cmd_sweep)
+
+    r = sub.add_parser("report", help="Table 1 and Figures 1-3 from a sweep directory")
+    r.add_argument("experiment", help="sweep directory, e.g. runs/quick")
+    r.add_argument("--out", help="output directory (default EXPERIMENT/report)")
+    r.set_defaults(func=cmd_report)
 
     x = sub.add_parser("export", help="write a batch as a local Minari dataset")
     x.add_argument("--dataset", required=True, help="batch file (.h5/.npz)")

@@ -1,14 +1,18 @@
 """Behaviour training and batch recording: `bail collect` (BAIL paper §5, DESIGN 4.8).
 
-A behaviour agent (DDPG) trains online: ``start_steps`` uniformly random actions, then its
-deterministic action plus Gaussian noise N(0, σ²) clipped to the bounds; after every episode —
-random ones included, as in Fujimoto et al.'s DDPG code the paper's batches come from — it runs
-as many updates as the episode had steps. Every transition it ever stored — the whole
-replay buffer, in order — is the batch ("final buffer" batches). The deterministic policy is
+A behaviour agent (DDPG, SAC or TD3) trains online: ``start_steps`` uniformly random actions
+(default: the agent's own, 1 000 / 10 000 / 25 000), then its behaviour action ``agent.explore``
+— for DDPG and TD3 the deterministic action plus Gaussian noise N(0, σ²) clipped to the bounds,
+for SAC a sample of its policy (σ unused). After every episode — random ones included, as in
+Fujimoto et al.'s DDPG code the paper's batches come from — it runs as many updates as the
+episode had steps. SAC and TD3 follow this schedule of the DDPG batches too, not their reference
+codes' one update per environment step from ``start_steps`` on (none during the random phase).
+Every transition it ever stored — the whole replay buffer, in order — is the batch ("final
+buffer" batches). The deterministic policy is
 evaluated every ``eval_every`` steps; the mean ± std of the evaluations over the last 10 % of
 training is the "final policy" figure stored with the batch.
 
-Everything is a function of ``seed``: a NumPy Generator draws the random and noisy actions, the
+Everything is a function of ``seed``: a NumPy Generator draws the random and behaviour actions, the
 agent's JAX PRNGKey is built from it, the training env is reset with ``seed`` once (later resets
 continue its RNG) and the evaluation envs with ``seed + 100 + i`` at every evaluation.
 """
@@ -16,7 +20,7 @@ continue its RNG) and the evaluation envs with ``seed + 100 + i`` at every evalu
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +29,7 @@ from tqdm.auto import tqdm
 import bail
 from bail.agents import make_agent
 from bail.data.batch import Batch
+from bail.data.io import save_batch
 from bail.envs import env_spaces, make_env
 from bail.errors import CheckpointError, ConfigError
 from bail.evaluate import evaluate, single_thread_blas
@@ -40,7 +45,7 @@ class CollectConfig:
     noise: float = 0.5  # paper §5: exploration σ ∈ {0.5, 0.1}
     steps: int = 1_000_000  # paper §5: 1 M environment steps
     seed: int = 0
-    start_steps: int = 1000  # DESIGN 4.8: 1 000 uniformly random steps first
+    start_steps: int | None = None  # None: the agent's default (DDPG 1 000, DESIGN 4.8; SAC 10 000; TD3 25 000)
     eval_every: int = 5000  # DESIGN 4.8: evaluate every 5 000 steps
     eval_episodes: int = 10  # DESIGN 4.8: 10 deterministic episodes
     final_fraction: float = 0.1  # DESIGN 4.8: final-policy stats over the last 10 % of training
@@ -50,7 +55,8 @@ class CollectConfig:
             raise ConfigError(f"steps must be positive, got {self.steps}")
         if self.noise < 0:
             raise ConfigError(f"noise must be non-negative, got {self.noise}")
-        if self.start_steps < 0 or self.eval_every < 1 or self.eval_episodes < 1:
+        bad_start = self.start_steps is not None and self.start_steps < 0
+        if bad_start or self.eval_every < 1 or self.eval_episodes < 1:
             raise ConfigError("start_steps must be ≥ 0, eval_every and eval_episodes ≥ 1")
         if not 0 < self.final_fraction <= 1:
             raise ConfigError(f"final_fraction must be in (0, 1], got {self.final_fraction}")
@@ -77,7 +83,8 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     run stops mid-episode its last transition is marked as a timeout, so every episode in the
     batch ends with a flag. ``attrs`` records the configuration, the evaluation curve
     (``eval_steps``, ``eval_returns``: mean undiscounted return of ``eval_episodes`` episodes) and
-    ``final_policy_mean`` / ``final_policy_std``.
+    ``final_policy_mean`` / ``final_policy_std``; its ``start_steps`` is the number actually used
+    (the agent's default when the config leaves it None).
 
     With ``checkpoint``, the whole collection state (buffer so far, agent, random generators,
     evaluations) is written atomically to that file at the first episode end after every
@@ -90,6 +97,8 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     env = make_env(c.env_id)
     chunk = int(env.spec.max_episode_steps or 1000) if env.spec is not None else 1000
     agent = make_agent(c.agent, obs_dim, low, high, capacity=c.steps, seed=c.seed, chunk=chunk)
+    if c.start_steps is None:  # the agent's default; the batch and the checkpoint record the number
+        c = replace(c, start_steps=agent.start_steps)
     rng = np.random.default_rng(c.seed)
 
     buf = {"observations": np.zeros((c.steps, obs_dim), np.float32),
@@ -117,8 +126,7 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
                 if t < c.start_steps:
                     action = rng.uniform(low, high).astype(np.float32)
                 else:
-                    noise = rng.normal(0.0, c.noise, size=act_dim) if c.noise > 0 else 0.0
-                    action = np.clip(agent.act(obs) + noise, low, high).astype(np.float32)
+                    action = agent.explore(obs, rng, c.noise)
                 next_obs, reward, terminated, truncated, _ = env.step(action)
                 observations[t], actions[t], rewards[t] = obs, action, reward
                 next_observations[t], terminals[t], timeouts[t] = next_obs, terminated, truncated
@@ -160,6 +168,31 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
         "version": bail.__version__,
     }
     return Batch(observations, actions, rewards, next_observations, terminals, timeouts, attrs)
+
+
+def collect_to_file(config: CollectConfig, out: str | Path, progress: bool = True,
+                    checkpoint_every: int = 20_000, resume: bool = False,
+                    command: str | None = None) -> Batch:
+    """:func:`collect` into the dataset file ``out`` (.h5, .hdf5 or .npz), checkpointing to
+    ``OUT.ckpt`` (removed once ``out`` is written) so that ``resume`` continues an interrupted run.
+
+    ``command`` (default: the equivalent ``bail collect`` command line) is stored with the batch.
+    Returns the batch written.
+    """
+    out = Path(out)
+    if out.suffix.lower() not in (".h5", ".hdf5", ".npz"):
+        raise ConfigError(f"{out}: output must end in .h5, .hdf5 or .npz")
+    checkpoint = out.with_name(out.name + ".ckpt")
+    batch = collect(config, progress=progress, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
+                    resume=resume)
+    if command is None:
+        c = config
+        command = (f"bail collect --env {c.env_id} --agent {c.agent} --noise {c.noise} --steps {c.steps} "
+                   f"--seed {c.seed} --start-steps {batch.attrs['start_steps']} --out {out}")
+    batch.attrs["command"] = command
+    save_batch(batch, out)
+    checkpoint.unlink(missing_ok=True)
+    return batch
 
 
 def _save(path: Path, c: CollectConfig, buf: dict[str, np.ndarray], t: int, agent, rng: np.random.Generator,

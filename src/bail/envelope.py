@@ -68,6 +68,16 @@ def envelope_loss(params: Params, obs: jax.Array, returns: jax.Array, K: float) 
     return jnp.mean((v - returns) ** 2 * jnp.where(v >= returns, 1.0, K))
 
 
+def init_envelope(key: jax.Array, obs_dim: int, cfg: EnvelopeConfig = EnvelopeConfig()) -> Params:
+    """Parameters of the envelope network, Table 2: state → 128 → 128 → 1 (ReLU), small-initialised output."""
+    return init_mlp(key, [obs_dim, *cfg.hidden, 1], out_scale=cfg.out_scale)
+
+
+def envelope_optimizer(cfg: EnvelopeConfig = EnvelopeConfig()) -> optax.GradientTransformation:
+    """Adam with eq. (3)'s L2 term as coupled weight decay (Table 2, as PyTorch's ``weight_decay``)."""
+    return optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.lr))
+
+
 def clip_window(m: int, window: int = 10_000) -> int:
     """W = min(window, ⌈m/100⌉), appendix B.3."""
     return max(1, min(window, math.ceil(m / 100)))
@@ -143,8 +153,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
 
     key = jax.random.PRNGKey(seed)
     key, init_key = jax.random.split(key)
-    params = init_mlp(init_key, [obs.shape[1], *cfg.hidden, 1], out_scale=cfg.out_scale)
-    opt = optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.lr))
+    params = init_envelope(init_key, obs.shape[1], cfg)
+    opt = envelope_optimizer(cfg)
     opt_state = opt.init(params)
 
     # The data are arguments, not closed-over constants: XLA would copy constants into the program.

@@ -84,6 +84,10 @@ class Policy:
     act_low: np.ndarray
     act_high: np.ndarray
 
+    @property
+    def obs_dim(self) -> int:
+        return int(self.obs_mean.shape[0])
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = (np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std
         centre = (self.act_high + self.act_low) / 2

@@ -28,3 +28,34 @@ def plot_envelope(values: np.ndarray, returns: np.ndarray, clip: float | None, p
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]],
+                behaviour: dict[str, tuple[float, float] | None], path: str | Path, title: str) -> None:
+    """Learning curves (paper Fig. 2–3): one panel per batch, for each algorithm its mean return
+    over seeds against updates with a ±1 std band, and the final behaviour policy as a line with
+    its ±1 std band. ``panels[batch][algorithm] = (updates, mean, std)``."""
+    n = len(panels)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), dpi=110, squeeze=False)
+    for ax, (batch, curves) in zip(axes.flat, panels.items()):
+        for i, (algo, (x, mean, std)) in enumerate(curves.items()):
+            color = f"C{i}"
+            ax.plot(x, mean, color=color, lw=1.6, label=algo)
+            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        if behaviour.get(batch) is not None:
+            m, s = behaviour[batch]
+            ax.axhline(m, color="black", ls="--", lw=1.2, label="final behaviour policy")
+            ax.axhspan(m - s, m + s, color="black", alpha=0.08, lw=0)
+        ax.set_title(batch, fontsize=10)
+        ax.set_xlabel("updates")
+        ax.set_ylabel("return (mean ± std over seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

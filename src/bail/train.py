@@ -24,21 +24,29 @@ import numpy as np
 from tqdm import tqdm
 
 import bail
-from bail.algos.bail import SELECTION_OF, SelectionConfig, select_pairs
+from bail.algos.bail import (
+    SELECTION_OF,
+    Selection,
+    SelectionConfig,
+    batch_returns,
+    select_pairs,
+)
+from bail.algos.bcq import BCQConfig, BCQPolicy, bcq_program
+from bail.algos.progressive import ProgressiveConfig, progressive_program
 from bail.data import Batch, load_batch, validate_batch
-from bail.envs import env_spaces
 from bail.envelope import EnvelopeConfig
+from bail.envs import env_spaces
 from bail.errors import CheckpointError, ConfigError
 from bail.evaluate import evaluate
 from bail.files import write_json, write_text
-from bail.imitation import BCConfig, BCState, train_bc
+from bail.imitation import BCConfig, bc_program
+from bail.loop import Program, TrainState, run_program
 from bail.nets import Policy, load_tensors, save_tensors
 from bail.plots import plot_envelope
 
 SHIPPED_BATCH = "hopper_ddpg_sigma0.5.h5"
-ALGOS = tuple(SELECTION_OF)
-METRIC_FIELDS = ("update", "return_mean", "return_std", "normalized_mean", "normalized_std",
-                 "bc_loss", "selected")
+ALGOS = (*SELECTION_OF, "bcq", "progressive")
+EVAL_FIELDS = ("update", "return_mean", "return_std", "normalized_mean", "normalized_std")
 
 
 def shipped_batch_path() -> Path:
@@ -49,20 +57,23 @@ def shipped_batch_path() -> Path:
 @dataclass(frozen=True)
 class TrainConfig:
     dataset: str | None = None  # file or minari:<id>; None = the shipped batch
-    algo: str = "bail"  # bail | bail-td | bc | highest | recent
+    algo: str = "bail"  # one of ALGOS
     env_id: str | None = None  # None = the env id stored with the dataset
-    updates: int = 100_000  # BC updates
+    updates: int = 100_000  # policy updates (BC steps; BCQ or progressive iterations)
     eval_every: int = 5_000  # paper §5
     eval_episodes: int = 10  # paper §5
     seed: int = 0
     clip_actions: bool = False  # clip out-of-bound actions (with a warning) instead of failing
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     bc: BCConfig = field(default_factory=BCConfig)
+    bcq: BCQConfig = field(default_factory=BCQConfig)
+    progressive: ProgressiveConfig = field(default_factory=ProgressiveConfig)
 
 
 def config_from_dict(d: dict) -> TrainConfig:
     """Rebuild a TrainConfig from its config.json form (extra keys, such as resolved paths, ignored)."""
-    nested = {"selection": SelectionConfig, "envelope": EnvelopeConfig, "bc": BCConfig}
+    nested = {"selection": SelectionConfig, "envelope": EnvelopeConfig, "bc": BCConfig,
+              "bcq": BCQConfig, "progressive": ProgressiveConfig}
 
     def build(cls, values):
         kwargs = {}
@@ -106,7 +117,7 @@ class RunResult:
     config: TrainConfig
     metrics: list[dict]  # the rows of metrics.csv
     selected: int
-    policy: Policy
+    policy: Policy | BCQPolicy
 
 
 def _csv(rows: list[dict], fields: tuple[str, ...]) -> str:
@@ -119,6 +130,12 @@ def _csv(rows: list[dict], fields: tuple[str, ...]) -> str:
 
 def _fmt(x: float | None) -> str:
     return "" if x is None else repr(float(x))
+
+
+def load_policy(path: str | Path) -> Policy | BCQPolicy:
+    """The policy saved in a ``policy.safetensors``, of the kind its metadata names."""
+    _, meta = load_tensors(path)
+    return BCQPolicy.load(path) if meta.get("policy") == "bcq" else Policy.load(path)
 
 
 def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = False
@@ -158,29 +175,29 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         raise ConfigError("--updates, --eval-every and --episodes must be positive")
     batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
     start = time.perf_counter()
-    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
-    selected = int(sel.mask.sum())
-    mask_hash = hashlib.sha256(np.packbits(sel.mask).tobytes()).hexdigest()
+    program, selected, envelope = _program(config, batch, low, high, progress)
+    digest = hashlib.sha256(b"".join(np.asarray(d).tobytes() for d in program.data)).hexdigest()
     if not resume:  # written once the inputs have proved usable, before any result
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
                                          "resolved_dataset": config.dataset or str(shipped_batch_path()),
                                          "bail_version": bail.__version__})
-    if sel.envelope is not None:
-        env = sel.envelope
+    if envelope is not None:
+        sel, env = envelope, envelope.envelope
         write_json(out / "envelope.json", {
             "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
             "fraction_above": float(np.mean(sel.values >= sel.returns)), "selected": selected})
         plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png",
                       title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
 
+    metric_fields = (*EVAL_FIELDS, *program.losses, "selected")
     state, metrics, timings = None, [], []
     if resume and (out / "state.safetensors").exists():
         tensors, meta = load_tensors(out / "state.safetensors")
-        if meta.get("selection_sha256") != mask_hash:
-            raise CheckpointError(f"{out}: the dataset or code selects other pairs than the saved run did")
+        if meta.get("data_sha256") != digest:
+            raise CheckpointError(f"{out}: the dataset or code gives other training data than the saved run had")
         try:
-            state = BCState.from_tensors(tensors)
+            state = TrainState.from_tensors(tensors)
         except KeyError as e:
             raise CheckpointError(f"{out / 'state.safetensors'}: missing tensor {e}") from None
         metrics = _read_rows(out / "metrics.csv", state.update)
@@ -190,24 +207,38 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     bar = tqdm(total=config.updates, initial=state.update if state else 0,
                desc=f"{config.algo} updates", disable=not progress)
 
-    def on_eval(update: int, policy: Policy, loss: float, snapshot: BCState) -> None:
-        row = {"update": update, "bc_loss": repr(loss), "selected": selected}
+    def on_eval(update: int, policy, losses: dict[str, float], snapshot: TrainState) -> None:
+        row = {"update": update, "selected": selected, **{k: repr(v) for k, v in losses.items()}}
         if env_id is not None:
             res = evaluate(policy, env_id, episodes=config.eval_episodes, seed=10_000 * (config.seed + 1))
             row.update(return_mean=_fmt(res.mean), return_std=_fmt(res.std),
                        normalized_mean=_fmt(res.normalized_mean), normalized_std=_fmt(res.normalized_std))
             bar.set_postfix(ret=f"{res.mean:.0f}")
-        metrics.append({k: row.get(k, "") for k in METRIC_FIELDS})
+        metrics.append({k: row.get(k, "") for k in metric_fields})
         timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - start:.2f}"})
-        write_text(out / "metrics.csv", _csv(metrics, METRIC_FIELDS))
+        write_text(out / "metrics.csv", _csv(metrics, metric_fields))
         write_text(out / "timings.csv", _csv(timings, ("update", "wall_time_s")))
-        save_tensors(out / "state.safetensors", snapshot.tensors(), {"selection_sha256": mask_hash})
+        save_tensors(out / "state.safetensors", snapshot.tensors(), {"data_sha256": digest})
         bar.update(update - bar.n)
 
-    policy = train_bc(batch.observations[sel.mask], batch.actions[sel.mask], low, high,
-                      updates=config.updates, eval_every=config.eval_every, seed=config.seed,
-                      config=config.bc, on_eval=on_eval, resume=state)
+    policy = run_program(program, config.updates, config.eval_every, config.seed, on_eval, state)
     bar.close()
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, metrics, selected, policy)
+
+
+def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarray, progress: bool
+             ) -> tuple[Program, int, Selection | None]:
+    """The algorithm's training program, the number of pairs it imitates or learns from, and
+    the envelope-based selection that chose them (None for algorithms without one)."""
+    if config.algo == "bcq":
+        return bcq_program(batch.observations, batch.actions, batch.rewards, batch.next_observations,
+                           batch.terminals, low, high, config.bcq, seed=config.seed), len(batch), None
+    if config.algo == "progressive":
+        G = batch_returns(batch, config.selection)
+        return progressive_program(batch.observations, batch.actions, G, low, high, config.progressive,
+                                   config.selection.envelope, config.bc), len(batch), None
+    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
+    program = bc_program(batch.observations[sel.mask], batch.actions[sel.mask], low, high, config.bc)
+    return program, int(sel.mask.sum()), sel if sel.envelope is not None else None

@@ -1,7 +1,7 @@
-"""Behaviour agents that generate batches (DESIGN 4.8): DDPG now; SAC and TD3 go next to it.
+"""Behaviour agents that generate batches (DESIGN 4.8): DDPG, SAC and TD3.
 
 Every agent owns its replay buffer and offers the same small interface, which is all that
-:func:`bail.collect.collect` uses.
+:func:`bail.collect.collect` uses; the shared plumbing is :class:`bail.agents.ddpg.OffPolicyAgent`.
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from typing import Protocol
 import numpy as np
 
 from bail.agents.ddpg import DDPG, DDPGConfig, ReplayBuffer
+from bail.agents.sac import SAC, SACConfig
+from bail.agents.td3 import TD3, TD3Config
 from bail.errors import ConfigError
 from bail.nets import Policy
 
@@ -19,6 +21,7 @@ class Agent(Protocol):
     """What the collector needs from a behaviour agent."""
 
     name: str
+    start_steps: int  # the agent's default number of uniformly random steps before it acts
 
     def add_episode(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
                     terminated: np.ndarray) -> None:
@@ -30,6 +33,10 @@ class Agent(Protocol):
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action in NumPy."""
 
+    def explore(self, obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
+        """Behaviour action in NumPy, random draws from ``rng`` only: DDPG and TD3 add N(0, noise²)
+        to ``act(obs)`` and clip to the bounds; SAC samples its policy and ignores ``noise``."""
+
     def policy(self) -> Policy:
         """The deterministic policy as exported NumPy weights."""
 
@@ -40,7 +47,7 @@ class Agent(Protocol):
         """Restore a state saved by ``state_arrays``."""
 
 
-AGENTS: dict[str, type] = {"ddpg": DDPG}
+AGENTS: dict[str, type] = {"ddpg": DDPG, "sac": SAC, "td3": TD3}
 
 
 def make_agent(name: str, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
@@ -54,4 +61,5 @@ def make_agent(name: str, obs_dim: int, act_low: np.ndarray, act_high: np.ndarra
     return cls(obs_dim, act_low, act_high, capacity, seed=seed, chunk=chunk)
 
 
-__all__ = ["AGENTS", "Agent", "DDPG", "DDPGConfig", "ReplayBuffer", "make_agent"]
+__all__ = ["AGENTS", "DDPG", "SAC", "TD3", "Agent", "DDPGConfig", "ReplayBuffer", "SACConfig", "TD3Config",
+           "make_agent"]

@@ -9,10 +9,14 @@ Performance layout (DESIGN 3):
   a traced trip count, so a new episode length never recompiles;
 - acting uses the NumPy forward pass on exported actor weights (:class:`bail.nets.Policy`),
   refreshed after each ``update``, never one JAX call per environment step.
+
+The buffer, :func:`soft_update` and :class:`OffPolicyAgent` (the plumbing every behaviour agent
+shares) are reused by the SAC and TD3 agents next to this file.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -121,7 +125,8 @@ def actor_apply(actor: Params, obs: jax.Array, low: jax.Array, high: jax.Array) 
     return (high + low) / 2 + (high - low) / 2 * jnp.tanh(mlp(actor, obs))
 
 
-def _soft_update(target: Params, online: Params, tau: float) -> Params:
+def soft_update(target: Params, online: Params, tau: float) -> Params:
+    """Polyak averaging: returns ``(1 − τ)·target + τ·online``, leaf by leaf."""
     return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
 
 
@@ -167,8 +172,8 @@ def update_many(state: DDPGState, replay: Replay, size: jax.Array, n: jax.Array,
         updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)
 
-        state = DDPGState(actor, critic, _soft_update(state.actor_target, actor, config.tau),
-                          _soft_update(state.critic_target, critic, config.tau),
+        state = DDPGState(actor, critic, soft_update(state.actor_target, actor, config.tau),
+                          soft_update(state.critic_target, critic, config.tau),
                           actor_opt, critic_opt, key)
         return state, critic_sum + critic_loss, actor_sum + actor_loss
 
@@ -178,41 +183,60 @@ def update_many(state: DDPGState, replay: Replay, size: jax.Array, n: jax.Array,
     return state, {"critic_loss": critic_sum / denom, "actor_loss": actor_sum / denom}
 
 
-class DDPG:
-    """A DDPG agent with its device replay buffer.
+def host_copy(params: Params) -> list[dict[str, np.ndarray]]:
+    """NumPy copies of the parameters, for acting. Copies, not views: a zero-copy view of a device
+    buffer would block donating the training state to the next update."""
+    return [{k: v.copy() for k, v in layer.items()} for layer in to_numpy(params)]
 
-    Common behaviour-agent interface (shared with future SAC / TD3 agents):
-    ``add_episode(...)`` stores transitions, ``update(n)`` runs n gradient updates,
-    ``act(obs)`` returns the deterministic action in NumPy, ``policy()`` the exported
-    :class:`bail.nets.Policy`. Exploration noise is added by the collector (DESIGN 4.8).
+
+def gaussian_explore(action: np.ndarray, rng: np.random.Generator, noise: float, low: np.ndarray,
+                     high: np.ndarray) -> np.ndarray:
+    """``action + N(0, noise²)`` per dimension, clipped to the bounds, as float32 (DESIGN 4.8).
+
+    σ is in action units (not scaled by the half-range). No random number is drawn when ``noise``
+    is 0, so the generator's stream is the same as for a noiseless run.
+    """
+    eps = rng.normal(0.0, noise, size=low.shape[0]) if noise > 0 else 0.0
+    return np.clip(action + eps, low, high).astype(np.float32)
+
+
+class OffPolicyAgent(ABC):
+    """What DDPG, SAC and TD3 share: the device replay buffer, running a subclass's jitted
+    ``update_many``, checkpoint arrays and NumPy acting on exported weights.
+
+    A subclass sets ``name``, ``start_steps`` (its uniform-random steps before acting),
+    ``loss_names``, builds ``self.state`` (a pytree of device arrays), and implements
+    ``_export`` (refresh ``self._policy`` and any other host copies from ``self.state``) and
+    ``_update_many(n)`` (returns the new state and a dict of mean losses).
     """
 
-    name = "ddpg"
+    name: str
+    start_steps: int
+    loss_names: tuple[str, ...]
+    state: NamedTuple
+    _policy: Policy
 
     def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
-                 seed: int = 0, config: DDPGConfig = DDPGConfig(), chunk: int = 1000):
-        self.config = config
+                 chunk: int):
         self.obs_dim = int(obs_dim)
         self.act_low = np.asarray(act_low, np.float32)
         self.act_high = np.asarray(act_high, np.float32)
-        act_dim = self.act_low.shape[0]
-        self.replay = ReplayBuffer(obs_dim, act_dim, capacity, chunk)
-
-        k_actor, k_critic, k_train = jax.random.split(jax.random.PRNGKey(seed), 3)
-        actor = init_mlp(k_actor, [obs_dim, *config.actor_hidden, act_dim], out_scale=config.out_init)
-        critic = init_critic(k_critic, obs_dim, act_dim, config.critic_hidden, config.out_init)
-        actor_tx, critic_tx = optimizers(config)
-        copy = lambda p: jax.tree.map(jnp.array, p)  # targets start equal, as distinct buffers
-        self.state = DDPGState(actor, critic, copy(actor), copy(critic), actor_tx.init(actor),
-                               critic_tx.init(critic), k_train)
+        self.act_dim = self.act_low.shape[0]
+        self.replay = ReplayBuffer(obs_dim, self.act_dim, capacity, chunk)
         self._bounds = (jnp.asarray(self.act_low), jnp.asarray(self.act_high))
-        self._policy = self._export()
 
-    def _export(self) -> Policy:
-        # Host copies: a zero-copy view of a device buffer would block donating it next update.
-        layers = [{k: v.copy() for k, v in layer.items()} for layer in to_numpy(self.state.actor)]
-        return Policy(layers, np.zeros(self.obs_dim, np.float32),
-                      np.ones(self.obs_dim, np.float32), self.act_low.copy(), self.act_high.copy())
+    @abstractmethod
+    def _export(self) -> None:
+        """Refresh ``self._policy`` (and any other host copy used for acting) from ``self.state``."""
+
+    @abstractmethod
+    def _update_many(self, n: int) -> tuple[NamedTuple, dict[str, jax.Array]]:
+        """Run ``n`` updates on ``self.replay``; returns the new state and the mean losses."""
+
+    def _deterministic_policy(self, layers: list[dict[str, np.ndarray]]) -> Policy:
+        """A :class:`bail.nets.Policy` on raw observations (no standardisation) and these layers."""
+        return Policy(layers, np.zeros(self.obs_dim, np.float32), np.ones(self.obs_dim, np.float32),
+                      self.act_low.copy(), self.act_high.copy())
 
     def add_episode(self, obs: np.ndarray, act: np.ndarray, rew: np.ndarray, next_obs: np.ndarray,
                     terminated: np.ndarray) -> None:
@@ -222,15 +246,14 @@ class DDPG:
     def update(self, n: int) -> dict[str, float]:
         """Runs ``n`` updates in one jitted call and refreshes the exported acting policy.
 
-        Returns the mean critic and actor losses over the ``n`` updates (NaN when ``n`` is 0).
+        Returns the agent's mean losses over the ``n`` updates (all NaN when ``n`` is 0).
         """
         if n <= 0:
-            return {"critic_loss": float("nan"), "actor_loss": float("nan")}
+            return {k: float("nan") for k in self.loss_names}
         if self.replay.size == 0:
-            raise ValueError("cannot update DDPG on an empty replay buffer")
-        self.state, losses = update_many(self.state, self.replay.data, jnp.int32(self.replay.size),
-                                         jnp.int32(n), *self._bounds, config=self.config)
-        self._policy = self._export()
+            raise ValueError(f"cannot update {self.name.upper()} on an empty replay buffer")
+        self.state, losses = self._update_many(n)
+        self._export()
         return {k: float(v) for k, v in losses.items()}
 
     def state_arrays(self) -> list[np.ndarray]:
@@ -245,12 +268,48 @@ class DDPG:
             raise ValueError("saved agent state does not match this agent's networks")
         self.state = jax.tree.unflatten(treedef, [jnp.asarray(a, leaf.dtype).reshape(leaf.shape)
                                                   for a, leaf in zip(arrays, leaves)])
-        self._policy = self._export()
+        self._export()
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Deterministic action μ(s) for one observation (or a batch), computed in NumPy."""
+        """Deterministic action for one observation (or a batch), computed in NumPy."""
         return self._policy(obs)
+
+    def explore(self, obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
+        """The behaviour action for one observation: ``act(obs)`` plus N(0, noise²), clipped to the
+        bounds (:func:`gaussian_explore`), drawn from the collector's generator ``rng``."""
+        return gaussian_explore(self.act(obs), rng, noise, self.act_low, self.act_high)
 
     def policy(self) -> Policy:
         """The current deterministic actor as a NumPy :class:`bail.nets.Policy` (a snapshot)."""
         return self._policy
+
+
+class DDPG(OffPolicyAgent):
+    """A DDPG agent with its device replay buffer (the :class:`OffPolicyAgent` interface).
+
+    Behaviour actions are ``act(obs)`` plus the collector's Gaussian noise σ (DESIGN 4.8).
+    """
+
+    name = "ddpg"
+    start_steps = 1000  # DESIGN 4.8: 1 000 uniformly random steps first
+    loss_names = ("critic_loss", "actor_loss")
+
+    def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
+                 seed: int = 0, config: DDPGConfig = DDPGConfig(), chunk: int = 1000):
+        super().__init__(obs_dim, act_low, act_high, capacity, chunk)
+        self.config = config
+        k_actor, k_critic, k_train = jax.random.split(jax.random.PRNGKey(seed), 3)
+        actor = init_mlp(k_actor, [obs_dim, *config.actor_hidden, self.act_dim], out_scale=config.out_init)
+        critic = init_critic(k_critic, obs_dim, self.act_dim, config.critic_hidden, config.out_init)
+        actor_tx, critic_tx = optimizers(config)
+        copy = lambda p: jax.tree.map(jnp.array, p)  # targets start equal, as distinct buffers
+        self.state = DDPGState(actor, critic, copy(actor), copy(critic), actor_tx.init(actor),
+                               critic_tx.init(critic), k_train)
+        self._export()
+
+    def _export(self) -> None:
+        self._policy = self._deterministic_policy(host_copy(self.state.actor))
+
+    def _update_many(self, n: int) -> tuple[DDPGState, dict[str, jax.Array]]:
+        return update_many(self.state, self.replay.data, jnp.int32(self.replay.size), jnp.int32(n),
+                           *self._bounds, config=self.config)

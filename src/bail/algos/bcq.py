@@ -1,0 +1,346 @@
+"""BCQ: batch-constrained deep Q-learning (Fujimoto, Meger, Precup 2019, Algorithm 1; DESIGN 4.7).
+
+The BAIL paper's main baseline, following the authors' continuous-control code
+(sfujim/BCQ, ``continuous_BCQ/BCQ.py``): a conditional VAE G_ω models the batch's actions, a
+perturbation model ξ_φ moves its samples by at most Φ·max_action, and twin critics with a soft
+clipped double-Q target value them. For asymmetric bounds max_action is the half-range and
+actions are clipped to [low, high].
+
+Performance layout (DESIGN 3):
+- each stretch of iterations is one jitted ``lax.scan`` over the batch, which stays on the device;
+- the twin critics are one network with stacked parameters evaluated under ``vmap``: one batched
+  matmul per layer for both critics;
+- the critic target (10 decoded and perturbed candidates per next state, most of an iteration's
+  FLOPs) is computed outside every gradient;
+- action selection at roll-out time is NumPy on exported weights (:class:`BCQPolicy`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from itertools import pairwise
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from bail.errors import CheckpointError
+from bail.loop import Program
+from bail.nets import (
+    Params,
+    flatten_params,
+    init_mlp,
+    load_tensors,
+    mlp,
+    mlp_numpy,
+    save_tensors,
+    to_numpy,
+    unflatten_params,
+)
+
+
+@dataclass(frozen=True)
+class BCQConfig:
+    """BCQ hyper-parameters; the defaults are the authors' code (sfujim/BCQ, continuous_BCQ) and DESIGN 4.7."""
+
+    vae_hidden: tuple[int, ...] = (750, 750)  # encoder and decoder, authors' code; DESIGN 4.7
+    latent_dim: int | None = None  # None: 2·|A|, authors' code
+    log_std_min: float = -4.0  # log σ clamp "for numerical stability", authors' code
+    log_std_max: float = 15.0  # authors' code
+    latent_clip: float = 0.5  # sampled z ~ N(0, 1) clipped to ±0.5, authors' code (VAE.decode)
+    kl_weight: float = 0.5  # VAE loss = reconstruction + 0.5·KL, authors' code; DESIGN 4.7
+    actor_hidden: tuple[int, ...] = (400, 300)  # perturbation model, authors' code; DESIGN 4.7
+    critic_hidden: tuple[int, ...] = (400, 300)  # each twin critic, authors' code; DESIGN 4.7
+    phi: float = 0.05  # Φ, perturbation range in units of max_action, authors' code; DESIGN 4.7
+    lmbda: float = 0.75  # λ of the soft clipped double-Q target, authors' code; DESIGN 4.7
+    target_candidates: int = 10  # n per next state in the target, authors' code; DESIGN 4.7
+    select_candidates: int = 10  # n per state at selection, DESIGN 4.7 (the authors' code later: 100)
+    gamma: float = 0.99  # authors' code; DESIGN 4.7
+    tau: float = 0.005  # soft target updates, authors' code; DESIGN 4.7
+    batch_size: int = 100  # authors' code; DESIGN 4.7
+    vae_lr: float = 1e-3  # Adam default, authors' code; DESIGN 4.7
+    actor_lr: float = 1e-3  # authors' code; DESIGN 4.7
+    critic_lr: float = 1e-3  # authors' code; DESIGN 4.7
+
+
+class BCQState(NamedTuple):
+    vae: dict[str, Params]  # {"encoder": (s, a) → (μ, log σ), "decoder": (s, z) → a}
+    actor: Params  # perturbation model ξ_φ
+    critic: Params  # twin critics Q_θ1, Q_θ2, parameters stacked on a leading axis of size 2
+    actor_target: Params
+    critic_target: Params
+    vae_opt: optax.OptState
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+
+
+# --- networks (JAX) ------------------------------------------------------------------------------
+
+def decode(decoder: Params, obs: jax.Array, z: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
+    """G_ω(s, z): the decoder's action, tanh scaled to [low, high]."""
+    return (high + low) / 2 + (high - low) / 2 * jnp.tanh(mlp(decoder, jnp.concatenate([obs, z], -1)))
+
+
+def perturb(actor: Params, obs: jax.Array, act: jax.Array, low: jax.Array, high: jax.Array,
+            phi: float) -> jax.Array:
+    """a + ξ_φ(s, a, Φ) clipped to [low, high], where ξ = Φ·half-range·tanh(mlp(s, a)) so the
+    perturbation never exceeds Φ·max_action."""
+    xi = phi * (high - low) / 2 * jnp.tanh(mlp(actor, jnp.concatenate([obs, act], -1)))
+    return jnp.clip(act + xi, low, high)
+
+
+def twin_q(critic: Params, obs: jax.Array, act: jax.Array) -> jax.Array:
+    """(Q_θ1(s, a), Q_θ2(s, a)) stacked on a leading axis of size 2, both in one batched pass."""
+    return jax.vmap(mlp, in_axes=(0, None))(critic, jnp.concatenate([obs, act], -1))[..., 0]
+
+
+def first_critic(critic: Params) -> Params:
+    """Q_θ1's parameters out of the stacked twin critics."""
+    return jax.tree.map(lambda p: p[0], critic)
+
+
+def clipped_normal(key: jax.Array, shape: tuple[int, ...], clip: float) -> jax.Array:
+    """z ~ N(0, 1) clipped to ±clip: the decoder's input when sampling from the VAE."""
+    return jnp.clip(jax.random.normal(key, shape), -clip, clip)
+
+
+# --- losses and target (Algorithm 1) ---------------------------------------------------------------
+
+def vae_loss(vae: dict[str, Params], obs: jax.Array, act: jax.Array, eps: jax.Array, low: jax.Array,
+             high: jax.Array, config: BCQConfig) -> jax.Array:
+    """Reconstruction MSE + kl_weight·KL(N(μ, σ) ‖ N(0, 1)), with z = μ + σ·eps (reparametrised).
+
+    Both terms are means over all elements, as in the authors' code; log σ is clamped to
+    [log_std_min, log_std_max].
+    """
+    mean, log_std = jnp.split(mlp(vae["encoder"], jnp.concatenate([obs, act], -1)), 2, axis=-1)
+    log_std = jnp.clip(log_std, config.log_std_min, config.log_std_max)
+    std = jnp.exp(log_std)
+    recon = decode(vae["decoder"], obs, mean + std * eps, low, high)
+    kl = -0.5 * jnp.mean(1 + 2 * log_std - mean**2 - std**2)
+    return jnp.mean((recon - act) ** 2) + config.kl_weight * kl
+
+
+def critic_target(decoder: Params, actor_target: Params, critic_target: Params, next_obs: jax.Array,
+                  rewards: jax.Array, terminals: jax.Array, z: jax.Array, low: jax.Array, high: jax.Array,
+                  config: BCQConfig) -> jax.Array:
+    """y = r + γ(1 − terminal)·max_i [λ·min_j Q'_j(s', a_i) + (1 − λ)·max_j Q'_j(s', a_i)], Algorithm 1.
+
+    The candidates are a_i = ξ_φ'(s', G_ω(s', z_i)) for the latents ``z`` of shape
+    (batch, n, latent), n per next state. Returns y of shape (batch,), without gradient.
+    """
+    s = jnp.broadcast_to(next_obs[:, None, :], z.shape[:2] + next_obs.shape[1:])
+    candidates = perturb(actor_target, s, decode(decoder, s, z, low, high), low, high, config.phi)
+    q = twin_q(critic_target, s, candidates)  # (2, batch, n)
+    soft = config.lmbda * q.min(0) + (1 - config.lmbda) * q.max(0)
+    return jax.lax.stop_gradient(rewards + config.gamma * (1 - terminals) * soft.max(-1))
+
+
+def critic_loss(critic: Params, obs: jax.Array, act: jax.Array, y: jax.Array) -> jax.Array:
+    """Σ_j mean (y − Q_θj(s, a))²: the sum of both critics' MSEs, as in the authors' code."""
+    return jnp.sum(jnp.mean((twin_q(critic, obs, act) - y) ** 2, axis=-1))
+
+
+def actor_loss(actor: Params, critic: Params, obs: jax.Array, sampled: jax.Array, low: jax.Array,
+               high: jax.Array, phi: float) -> jax.Array:
+    """−mean Q_θ1(s, ξ_φ(s, a)) for VAE samples a: the deterministic policy gradient objective."""
+    act = perturb(actor, obs, sampled, low, high, phi)
+    return -jnp.mean(mlp(first_critic(critic), jnp.concatenate([obs, act], -1)))
+
+
+def _soft_update(target: Params, online: Params, tau: float) -> Params:
+    return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
+
+
+# --- program -----------------------------------------------------------------------------------
+
+def bcq_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                next_observations: np.ndarray, terminals: np.ndarray, act_low: np.ndarray,
+                act_high: np.ndarray, config: BCQConfig = BCQConfig(), seed: int = 0) -> Program:
+    """BCQ as a :class:`bail.loop.Program` on device copies of the batch.
+
+    ``run`` is n iterations of Algorithm 1 on minibatches drawn uniformly with replacement, as one
+    ``lax.scan``; its losses are the means of the critic, actor and VAE losses. ``terminals`` are
+    true terminations only (timeouts bootstrap). ``export`` gives a :class:`BCQPolicy` whose latent
+    generator is seeded with ``seed``, so every exported policy acts the same on the same calls.
+    """
+    data = (jnp.asarray(observations, jnp.float32), jnp.asarray(actions, jnp.float32),
+            jnp.asarray(rewards, jnp.float32).reshape(-1), jnp.asarray(next_observations, jnp.float32),
+            jnp.asarray(terminals, jnp.float32).reshape(-1))
+    obs_dim, act_dim = data[0].shape[1], data[1].shape[1]
+    latent = config.latent_dim or 2 * act_dim
+    low, high = np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
+    lo, hi = jnp.asarray(low), jnp.asarray(high)
+    vae_tx, actor_tx, critic_tx = (optax.adam(config.vae_lr), optax.adam(config.actor_lr),
+                                   optax.adam(config.critic_lr))
+    batch, n_target, clip = config.batch_size, config.target_candidates, config.latent_clip
+
+    def init(key):
+        k_enc, k_dec, k_actor, k_q1, k_q2 = jax.random.split(key, 5)
+        vae = {"encoder": init_mlp(k_enc, [obs_dim + act_dim, *config.vae_hidden, 2 * latent]),
+               "decoder": init_mlp(k_dec, [obs_dim + latent, *config.vae_hidden, act_dim])}
+        actor = init_mlp(k_actor, [obs_dim + act_dim, *config.actor_hidden, act_dim])
+        sizes = [obs_dim + act_dim, *config.critic_hidden, 1]
+        critic = jax.tree.map(lambda a, b: jnp.stack([a, b]), init_mlp(k_q1, sizes), init_mlp(k_q2, sizes))
+        copy = lambda p: jax.tree.map(jnp.array, p)  # targets start equal, as distinct arrays
+        return BCQState(vae, actor, critic, copy(actor), copy(critic), vae_tx.init(vae),
+                        actor_tx.init(actor), critic_tx.init(critic))
+
+    def run(state, key, obs, act, rew, next_obs, term, n):
+        def step(state: BCQState, k):
+            k_idx, k_eps, k_next, k_sample = jax.random.split(k, 4)
+            # Sample a minibatch of N transitions (s, a, r, s') from the batch.
+            idx = jax.random.randint(k_idx, (batch,), 0, obs.shape[0])
+            s, a, r, s2, d = obs[idx], act[idx], rew[idx], next_obs[idx], term[idx]
+
+            # ω ← argmin Σ (a − ã)² + λ·KL, ã = G_ω(s, z), z = μ + σ·ε.
+            eps = jax.random.normal(k_eps, (batch, latent))
+            v_loss, grads = jax.value_and_grad(vae_loss)(state.vae, s, a, eps, lo, hi, config)
+            updates, vae_opt = vae_tx.update(grads, state.vae_opt, state.vae)
+            vae = optax.apply_updates(state.vae, updates)
+
+            # n actions per next state from the updated G_ω, perturbed by ξ_φ'; y from Q_θ'1, Q_θ'2.
+            z = clipped_normal(k_next, (batch, n_target, latent), clip)
+            y = critic_target(vae["decoder"], state.actor_target, state.critic_target, s2, r, d, z,
+                              lo, hi, config)
+
+            # θ ← argmin Σ_j Σ (y − Q_θj(s, a))².
+            c_loss, grads = jax.value_and_grad(critic_loss)(state.critic, s, a, y)
+            updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
+            critic = optax.apply_updates(state.critic, updates)
+
+            # φ ← argmax Σ Q_θ1(s, ξ_φ(s, a)), a ~ G_ω(s), under the updated critic.
+            sampled = decode(vae["decoder"], s, clipped_normal(k_sample, (batch, latent), clip), lo, hi)
+            a_loss, grads = jax.value_and_grad(actor_loss)(state.actor, critic, s, sampled, lo, hi,
+                                                           config.phi)
+            updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
+            actor = optax.apply_updates(state.actor, updates)
+
+            # θ' ← τθ + (1 − τ)θ', φ' ← τφ + (1 − τ)φ'.
+            state = BCQState(vae, actor, critic, _soft_update(state.actor_target, actor, config.tau),
+                             _soft_update(state.critic_target, critic, config.tau),
+                             vae_opt, actor_opt, critic_opt)
+            return state, (c_loss, a_loss, v_loss)
+
+        state, (c, a, v) = jax.lax.scan(step, state, jax.random.split(key, n))
+        return state, {"critic_loss": c.mean(), "actor_loss": a.mean(), "vae_loss": v.mean()}
+
+    def export(state: BCQState) -> BCQPolicy:
+        return BCQPolicy(to_numpy(state.vae["decoder"]), to_numpy(state.actor),
+                         to_numpy(first_critic(state.critic)), low, high, config.phi, clip,
+                         config.select_candidates, seed)
+
+    return Program(init, run, export, data, ("critic_loss", "actor_loss", "vae_loss"))
+
+
+# --- exported policy (NumPy) -----------------------------------------------------------------------
+
+@dataclass
+class BCQPolicy:
+    """BCQ action selection on exported weights, in NumPy (paper §4, Algorithm 1's policy).
+
+    For each observation, ``n_candidates`` actions are decoded from latents z ~ N(0, 1) clipped to
+    ±``latent_clip``, perturbed, and the one with the highest Q1 is returned. The latents come from
+    the policy's own ``np.random.Generator(seed)``, drawn as one (rows × n_candidates, latent)
+    array per call, row-major (the candidates of row i are rows i·n … i·n + n − 1), so the same
+    calls on a policy with the same seed give the same actions.
+    """
+
+    decoder: list[dict[str, np.ndarray]]
+    actor: list[dict[str, np.ndarray]]
+    critic: list[dict[str, np.ndarray]]  # Q_θ1 only: selection uses the first critic
+    act_low: np.ndarray
+    act_high: np.ndarray
+    phi: float
+    latent_clip: float
+    n_candidates: int
+    seed: int = 0
+    rng: np.random.Generator = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        self.rng = np.random.default_rng(self.seed)
+
+    @property
+    def act_dim(self) -> int:
+        return self.act_low.shape[0]
+
+    @property
+    def obs_dim(self) -> int:
+        return self.actor[0]["w"].shape[0] - self.act_dim
+
+    @property
+    def latent_dim(self) -> int:
+        return self.decoder[0]["w"].shape[0] - self.obs_dim
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (rows, act_dim) for observations (rows, obs_dim); a single 1-D observation gives
+        one 1-D action. One forward pass of each network over all rows × candidates."""
+        obs = np.asarray(obs, np.float32)
+        rows = np.atleast_2d(obs)
+        n = self.n_candidates
+        s = np.repeat(rows, n, axis=0)
+        z = np.clip(self.rng.standard_normal((len(s), self.latent_dim), dtype=np.float32),
+                    -self.latent_clip, self.latent_clip)
+        centre, half = (self.act_high + self.act_low) / 2, (self.act_high - self.act_low) / 2
+        a = centre + half * np.tanh(mlp_numpy(self.decoder, np.concatenate([s, z], 1)))
+        xi = self.phi * half * np.tanh(mlp_numpy(self.actor, np.concatenate([s, a], 1)))
+        a = np.clip(a + xi, self.act_low, self.act_high)
+        q = mlp_numpy(self.critic, np.concatenate([s, a], 1)).reshape(len(rows), n)
+        best = a.reshape(len(rows), n, -1)[np.arange(len(rows)), q.argmax(1)]
+        return best[0] if obs.ndim == 1 else best
+
+    def save(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
+        """Write the weights, bounds and selection settings as safetensors, tagged policy=bcq."""
+        tensors = flatten_params({"decoder": self.decoder, "actor": self.actor, "critic": self.critic})
+        tensors.update(act_low=np.asarray(self.act_low, np.float32), act_high=np.asarray(self.act_high, np.float32),
+                       phi=np.asarray([self.phi], np.float64),
+                       latent_clip=np.asarray([self.latent_clip], np.float64),
+                       n_candidates=np.asarray([self.n_candidates], np.int64),
+                       seed=np.asarray([self.seed], np.int64))
+        save_tensors(path, tensors, {**(metadata or {}), "policy": "bcq"})
+
+    @classmethod
+    def load(cls, path: str | Path) -> BCQPolicy:
+        """Rebuild a saved policy, its generator restarted from the saved seed. Raises
+        CheckpointError for a file that is not a BCQ policy, missing tensors or inconsistent shapes."""
+        tensors, metadata = load_tensors(path)
+        if metadata.get("policy") != "bcq":
+            raise CheckpointError(f"{path}: not a BCQ policy checkpoint (policy={metadata.get('policy')!r})")
+        try:
+            nets = unflatten_params({k: v for k, v in tensors.items() if "/" in k})
+            decoder, actor, critic = nets["decoder"], nets["actor"], nets["critic"]
+            low, high = tensors["act_low"], tensors["act_high"]
+            settings = [tensors[k] for k in ("phi", "latent_clip", "n_candidates", "seed")]
+        except KeyError as e:
+            raise CheckpointError(f"{path}: checkpoint is missing tensor {e}") from None
+        if any(v.shape != (1,) for v in settings):
+            raise CheckpointError(f"{path}: checkpoint settings phi, latent_clip, n_candidates, seed must "
+                                  f"each hold one value, got shapes {[v.shape for v in settings]}")
+        phi, clip, n, seed = (v[0] for v in settings)
+        policy = cls(decoder, actor, critic, low, high, float(phi), float(clip), int(n), int(seed))
+        if problem := policy._shape_problem():
+            raise CheckpointError(f"{path}: checkpoint tensors have inconsistent shapes ({problem})")
+        if policy.n_candidates < 1 or not policy.latent_clip > 0:
+            raise CheckpointError(f"{path}: checkpoint needs n_candidates >= 1 and latent_clip > 0")
+        return policy
+
+    def _shape_problem(self) -> str | None:
+        """What is wrong with the networks' and bounds' shapes, or None if they fit together."""
+        act_dim = self.act_low.shape[0] if self.act_low.ndim == 1 else -1
+        if self.act_low.shape != (act_dim,) or self.act_high.shape != (act_dim,):
+            return f"act_low {self.act_low.shape}, act_high {self.act_high.shape}"
+        for name, layers in (("decoder", self.decoder), ("actor", self.actor), ("critic", self.critic)):
+            sizes = [(layer["w"].shape, layer["b"].shape) for layer in layers]
+            if (any(len(w) != 2 or b != w[1:] for w, b in sizes)
+                    or any(a[0][1] != b[0][0] for a, b in pairwise(sizes))):
+                return f"{name} layers {sizes}"
+        outs = (self.decoder[-1]["w"].shape[1], self.actor[-1]["w"].shape[1], self.critic[-1]["w"].shape[1])
+        if outs != (act_dim, act_dim, 1):
+            return f"decoder, actor, critic outputs {outs} for {act_dim}-dim actions"
+        if self.critic[0]["w"].shape[0] != self.actor[0]["w"].shape[0] or self.obs_dim < 1 or self.latent_dim < 1:
+            return (f"decoder, actor, critic inputs {self.decoder[0]['w'].shape[0]}, "
+                    f"{self.actor[0]['w'].shape[0]}, {self.critic[0]['w'].shape[0]}")
+        return None

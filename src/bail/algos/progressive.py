@@ -1,0 +1,159 @@
+"""Progressive BAIL (DESIGN 4.6, the BAIL authors' later code): envelope and policy trained together.
+
+Each iteration draws one minibatch of b pairs (uniformly, with replacement) and
+
+1. takes one Adam step of the K-penalty regression of eq. (3) on it (Table 2's lr and L2 λ);
+2. computes the ratios G/V on it with the envelope just updated (G and V shifted by the same
+   constant so that min V = 1 when some V ≤ 0, as the static selection of DESIGN 4.4 does);
+3. keeps the ⌈p_t·b⌉ rows with the highest ratio — eq. (4) with x the minibatch's (1 − p_t)
+   quantile of G/V, ties broken by position in the minibatch;
+4. takes one behavioural-cloning step (Table 3: 400-300 ReLU, tanh to the bounds, Adam) on the
+   kept rows only.
+
+p_t is the constant p, or falls linearly from 1 to p over the first ``anneal_updates`` iterations.
+Unlike static BAIL (Algorithm 1) there is no hold-out set, no early stopping and no clipping
+(appendix B.3): the envelope is the one the joint training has reached. Differences from the
+authors' code: V ≤ 0 is handled by the shift above (theirs maps V < 1 to exp(V − 1)), the BC loss
+is a mean over the kept rows (theirs averages over all b rows with the others weighted 0), and
+⌈p_t·b⌉ rows are kept (theirs: ⌊p_t·b⌋ plus ties).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from bail.envelope import (
+    EnvelopeConfig,
+    envelope_loss,
+    envelope_optimizer,
+    init_envelope,
+)
+from bail.errors import ConfigError
+from bail.imitation import BCConfig
+from bail.loop import Program
+from bail.nets import Params, Policy, init_mlp, mlp, obs_stats, to_numpy
+
+
+@dataclass(frozen=True)
+class ProgressiveConfig:
+    fraction: float = 0.25  # p, paper §4.2; the authors' progressive code: last_pct = 0.25
+    minibatch: int = 1000  # b, the envelope's minibatch of Table 2; the authors' code: batch_size = 1000
+    anneal_updates: int = 0  # > 0: p_t from 1 to p linearly over this many iterations; 0: constant p,
+    #                          the authors' later code's default (pct_anneal_type = "constant")
+
+
+class ProgressiveState(NamedTuple):
+    """Everything an iteration updates; its leaves are what a run checkpoints."""
+
+    envelope: Params
+    envelope_opt: Any
+    policy: Params
+    policy_opt: Any
+    update: jax.Array  # int32: iterations done, the t of p_t
+
+
+def kept_fraction(update: jax.Array, config: ProgressiveConfig) -> jax.Array:
+    """p_t of DESIGN 4.6 for iteration ``update`` (0-based), as float32.
+
+    The constant p when ``anneal_updates`` is 0, else ``1 − (1 − p)·min(t, A)/A`` with
+    A = ``anneal_updates``: 1 at t = 0, p from t = A on.
+    """
+    if config.anneal_updates <= 0:
+        return jnp.float32(config.fraction)
+    t = jnp.minimum(update, config.anneal_updates).astype(jnp.float32)
+    return 1.0 - (1.0 - config.fraction) * t / config.anneal_updates
+
+
+def minibatch_mask(returns: jax.Array, values: jax.Array, fraction: jax.Array) -> jax.Array:
+    """Eq. (4) within one minibatch of b rows: True for the ⌈fraction·b⌉ rows with the highest G/V.
+
+    If some V ≤ 0, G and V are first shifted by 1 − min V (so min V = 1), as DESIGN 4.4. Among
+    equal ratios the earlier row is kept. ``fraction`` may be traced (p_t); ⌈fraction·b⌉ is
+    taken in float32, so an annealed p_t·b within rounding of an integer may keep one row more.
+    """
+    b = returns.shape[0]
+    shift = jnp.where(values.min() <= 0, 1.0 - values.min(), 0.0)
+    ratio = (returns + shift) / (values + shift)
+    order = jnp.argsort(-ratio, stable=True)
+    return jnp.zeros(b, bool).at[order].set(jnp.arange(b) < jnp.ceil(fraction * b))
+
+
+def masked_bc_loss(params: Params, obs: jax.Array, actions: jax.Array, mask: jax.Array,
+                   centre: jax.Array, half: jax.Array) -> jax.Array:
+    """The MSE of Table 3 between the tanh-scaled policy action and the batch action, averaged
+    over the rows where ``mask`` is True only."""
+    pred = centre + half * jnp.tanh(mlp(params, obs))
+    per_row = jnp.mean((pred - actions) ** 2, axis=1)
+    return jnp.sum(jnp.where(mask, per_row, 0.0)) / jnp.sum(mask)
+
+
+def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: np.ndarray,
+                        act_low: np.ndarray, act_high: np.ndarray,
+                        config: ProgressiveConfig = ProgressiveConfig(),
+                        envelope: EnvelopeConfig = EnvelopeConfig(),  # noqa: B008 (frozen)
+                        bc: BCConfig = BCConfig()) -> Program:  # noqa: B008 (frozen)
+    """Progressive BAIL (DESIGN 4.6) as a :class:`bail.loop.Program`.
+
+    ``returns`` are the G of eq. (1) (``bail.algos.bail.batch_returns``). ``run`` is n iterations
+    of the module docstring's steps 1–4 as one ``lax.scan``; its losses are the means of the BC
+    loss on the kept rows and of the envelope loss of eq. (3) (both before their step);
+    ``export`` gives the :class:`bail.nets.Policy`. Of ``envelope`` only the network, K, lr,
+    weight decay and ``normalize_states`` apply; of ``bc`` the network, lr and
+    ``normalize_states`` (the minibatch is ``config.minibatch``).
+    """
+    if not 0.0 < config.fraction <= 1.0:
+        raise ConfigError(f"progressive fraction must be in (0, 1], got {config.fraction}")
+    if config.minibatch < 1 or config.anneal_updates < 0:
+        raise ConfigError("progressive minibatch must be positive and anneal_updates non-negative")
+    obs = np.asarray(observations, np.float32)
+    if not len(obs) == len(actions) == len(returns) or len(obs) == 0:
+        raise ConfigError(f"need as many actions and returns as observations (at least one), got "
+                          f"{len(obs)}, {len(actions)}, {len(returns)}")
+    pol_mean, pol_std = obs_stats(obs, bc.normalize_states)
+    x_pol = jnp.asarray((obs - pol_mean) / pol_std)
+    if envelope.normalize_states == bc.normalize_states:
+        x_env = x_pol  # the same device buffer, passed twice
+    else:
+        env_mean, env_std = obs_stats(obs, envelope.normalize_states)
+        x_env = jnp.asarray((obs - env_mean) / env_std)
+    y, g = jnp.asarray(actions, jnp.float32), jnp.asarray(returns, jnp.float32)
+    low, high = np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
+    centre, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
+    env_opt, pol_opt = envelope_optimizer(envelope), optax.adam(bc.lr)
+
+    def init(key):
+        k_env, k_pol = jax.random.split(key)
+        env_params = init_envelope(k_env, obs.shape[1], envelope)
+        pol_params = init_mlp(k_pol, [obs.shape[1], *bc.hidden, y.shape[1]])
+        return ProgressiveState(env_params, env_opt.init(env_params), pol_params,
+                                pol_opt.init(pol_params), jnp.int32(0))
+
+    def run(state, key, x_env, x_pol, y, g, n):
+        def step(state, k):
+            idx = jax.random.randint(k, (config.minibatch,), 0, g.shape[0])
+            s_env, G = x_env[idx], g[idx]
+            env_loss, grads = jax.value_and_grad(envelope_loss)(state.envelope, s_env, G, envelope.K)
+            upd, env_opt_state = env_opt.update(grads, state.envelope_opt, state.envelope)
+            env_params = optax.apply_updates(state.envelope, upd)
+
+            keep = minibatch_mask(G, mlp(env_params, s_env)[:, 0], kept_fraction(state.update, config))
+            bc_loss, grads = jax.value_and_grad(masked_bc_loss)(state.policy, x_pol[idx], y[idx], keep,
+                                                                centre, half)
+            upd, pol_opt_state = pol_opt.update(grads, state.policy_opt, state.policy)
+            pol_params = optax.apply_updates(state.policy, upd)
+            return (ProgressiveState(env_params, env_opt_state, pol_params, pol_opt_state, state.update + 1),
+                    (bc_loss, env_loss))
+
+        state, (bc_losses, env_losses) = jax.lax.scan(step, state, jax.random.split(key, n))
+        return state, {"bc_loss": bc_losses.mean(), "envelope_loss": env_losses.mean()}
+
+    def export(state):
+        return Policy(to_numpy(state.policy), pol_mean, pol_std, low, high)
+
+    return Program(init, run, export, (x_env, x_pol, y, g), ("bc_loss", "envelope_loss"))

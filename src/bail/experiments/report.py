@@ -1,0 +1,180 @@
+"""`bail report`: Table 1 and Figures 1–3 of the paper (§5) from a sweep directory.
+
+Reads only small files — each run's ``config.json`` and ``metrics.csv`` and each batch's
+``batches/<batch>.json`` — so the same report can be regenerated from a copy of a sweep without
+its batches or checkpoints. A run counts once its metrics reach the configured number of updates;
+its result is the return at the last evaluation.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bail.errors import ConfigError
+from bail.files import write_text
+from bail.plots import plot_curves
+
+TABLE1 = ("bcq", "bc", "bail")  # the paper's Table 1 columns after the final behaviour policy
+FIGURES = (  # file, title, algorithms compared (drawn when at least two of them ran)
+    ("fig2_learning_curves.png", "BAIL vs BCQ vs BC (Figure 2)", ("bail", "bcq", "bc")),
+    ("fig3_selection.png", "Best actions vs naive selections, all at 25 % (Figure 3)",
+     ("bail", "highest", "recent")),
+    ("ablation_clipping.png", "Ablation: envelope clipping", ("bail", "no-clip")),
+    ("ablation_augmentation.png", "Ablation: return augmentation", ("bail", "no-augment")),
+    ("bail_td_vs_border.png", "BAIL-TD vs BAIL (border)", ("bail", "bail-td")),
+)
+
+
+@dataclass
+class Run:
+    batch: str
+    algo: str  # the sweep's variant name
+    seed: int
+    env_id: str
+    updates: np.ndarray  # (evaluations,)
+    returns: np.ndarray  # (evaluations,) mean return of each evaluation
+
+
+def read_runs(exp: Path) -> list[Run]:
+    """The finished, evaluated runs under ``exp/runs/<batch>/<algo>/s<seed>``, sorted."""
+    runs = []
+    for metrics in sorted(exp.glob("runs/*/*/s*/metrics.csv")):
+        run_dir = metrics.parent
+        try:
+            config = json.loads((run_dir / "config.json").read_text())
+            with open(metrics, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{run_dir}: unreadable run ({e})") from None
+        if not rows or int(rows[-1]["update"]) < int(config["updates"]):
+            continue
+        runs.append(Run(run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]),
+                        config["resolved_env_id"], np.array([int(r["update"]) for r in rows]),
+                        np.array([float(r["return_mean"]) for r in rows])))
+    return runs
+
+
+def read_batches(exp: Path) -> dict[str, dict]:
+    """Each batch's stored attributes (``batches/<batch>.json``), by batch name."""
+    out = {}
+    for path in sorted(exp.glob("batches/*.json")):
+        try:
+            out[path.stem] = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{path}: unreadable ({e})") from None
+    return out
+
+
+def behaviour_stats(infos: list[dict]) -> tuple[float, float] | None:
+    """Mean ± std of the final behaviour policy over batches: the mean of the batches' final-policy
+    means and the std of all their final evaluations pooled (law of total variance)."""
+    stats = [(i["final_policy_mean"], i["final_policy_std"]) for i in infos if "final_policy_mean" in i]
+    if not stats:
+        return None
+    means, stds = np.array(stats).T
+    return float(means.mean()), float(np.sqrt(np.mean(stds**2 + means**2) - means.mean() ** 2))
+
+
+def _final(runs: list[Run]) -> tuple[float, float, int] | None:
+    if not runs:
+        return None
+    finals = np.array([r.returns[-1] for r in runs])
+    return float(finals.mean()), float(finals.std()), len(finals)
+
+
+def _cell(stat) -> str:
+    return "—" if stat is None else f"{stat[0]:.1f} ± {stat[1]:.1f}"
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Write Table 1 (Markdown and CSV), the learning-curve figures and the envelope plots of
+    sweep directory ``exp`` into ``out`` (default ``exp/report``); returns the files written."""
+    exp = Path(exp)
+    if not exp.is_dir():
+        raise ConfigError(f"{exp}: not a directory")
+    out = Path(out) if out else exp / "report"
+    runs, batches = read_runs(exp), read_batches(exp)
+    if not runs:
+        raise ConfigError(f"{exp}: no finished runs under {exp / 'runs'}")
+    try:
+        spec = json.loads((exp / "sweep.json").read_text())
+    except (OSError, ValueError):
+        spec = {}
+    order, name = spec.get("algos", []), spec.get("name", exp.name)
+    algos = [a for a in order if any(r.algo == a for r in runs)]
+    algos += sorted({r.algo for r in runs} - set(algos))
+    envs = list(dict.fromkeys(r.env_id for r in runs))
+    batch_names = list(dict.fromkeys(r.batch for r in runs))
+    env_batches = {e: [b for b in batch_names if any(r.batch == b and r.env_id == e for r in runs)] for e in envs}
+    written = []
+
+    # Table 1: per env, final behaviour policy, BCQ, BC, BAIL over batches and seeds.
+    csv_rows, t1_rows, all_rows = [], [], []
+    for env in envs:
+        behaviour = behaviour_stats([batches[b] for b in env_batches[env] if b in batches])
+        stats = {a: _final([r for r in runs if r.env_id == env and r.algo == a]) for a in algos}
+        if behaviour is not None:
+            csv_rows.append([env, "final behaviour policy", *behaviour, len(env_batches[env])])
+        csv_rows += [[env, a, *s] for a, s in stats.items() if s is not None]
+        bail, bcq = stats.get("bail"), stats.get("bcq")
+        gain = "—" if bail is None or bcq is None or bcq[0] == 0 else f"{100 * (bail[0] - bcq[0]) / abs(bcq[0]):+.1f} %"
+        t1_rows.append([env, _cell(behaviour), *(_cell(stats.get(a)) for a in TABLE1), gain])
+        all_rows.append([env, *(_cell(stats[a]) for a in algos)])
+    per_batch = []
+    for b in batch_names:
+        info = batches.get(b, {})
+        behaviour = behaviour_stats([info]) if info else None
+        per_batch.append([b, _cell(behaviour), *(_cell(_final([r for r in runs if r.batch == b and r.algo == a]))
+                                                 for a in algos)])
+    seeds = sorted({r.seed for r in runs})
+    md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std over batches and training "
+          f"seeds ({', '.join(map(str, seeds))}); the final behaviour policy is the mean ± std of its "
+          "evaluations over the last 10 % of collection. Generated by `bail report` from the run "
+          "directories.\n\n## Table 1\n\n"
+          + _markdown(["Environment", "Final behaviour", "BCQ", "BC", "BAIL", "BAIL vs BCQ"], t1_rows)
+          + "\n## All algorithms\n\n" + _markdown(["Environment", *algos], all_rows)
+          + "\n## Per batch\n\n" + _markdown(["Batch", "Final behaviour", *algos], per_batch))
+    write_text(out / "table1.md", md)
+    buf = ["env,algorithm,mean,std,n"] + [",".join(str(v) for v in row) for row in csv_rows]
+    write_text(out / "table1.csv", "\n".join(buf) + "\n")
+    written += [out / "table1.md", out / "table1.csv"]
+
+    # Figures 2–3 and the ablations: learning curves per batch, mean ± std over seeds.
+    behaviour = {b: behaviour_stats([batches[b]]) if b in batches else None for b in batch_names}
+    for name, title, compared in FIGURES:
+        present = [a for a in compared if any(r.algo == a for r in runs)]
+        if len(present) < 2:
+            continue
+        panels = {}
+        for b in batch_names:
+            curves = {}
+            for a in present:
+                group = [r for r in runs if r.batch == b and r.algo == a]
+                n = min((len(r.returns) for r in group), default=0)
+                if n:
+                    y = np.stack([r.returns[:n] for r in group])
+                    curves[a] = (group[0].updates[:n], y.mean(0), y.std(0))
+            if curves:
+                panels[b] = curves
+        plot_curves(panels, behaviour, out / name, title)
+        written.append(out / name)
+
+    # Figure 1: the upper envelope of each batch, from its first BAIL run.
+    for b in batch_names:
+        group = sorted((r for r in runs if r.batch == b and r.algo == "bail"), key=lambda r: r.seed)
+        src = exp / "runs" / b / "bail" / f"s{group[0].seed}" / "envelope.png" if group else None
+        if src is not None and src.is_file():
+            shutil.copyfile(src, out / f"envelope_{b}.png")
+            written.append(out / f"envelope_{b}.png")
+    return written

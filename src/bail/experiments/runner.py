@@ -1,0 +1,204 @@
+"""Running a sweep (DESIGN 8): in this process, in N local worker processes, or as Ray tasks.
+
+Cells that are already finished are skipped, so running a sweep again resumes it; a training cell
+starts as soon as the batch it needs exists, and a cell an interruption left half done resumes
+from its own checkpoint. Every backend runs the same :func:`bail.experiments.worker.run_cell`.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+from bail.data import load_batch
+from bail.errors import BailError, ConfigError
+from bail.experiments.grid import CollectCell, Sweep, TrainCell
+from bail.experiments.worker import pin_to_core, run_cell
+from bail.files import json_default, write_json
+
+BACKENDS = ("local", "ray")
+# Rough cost of a training cell relative to a BC-based one (one core: a BCQ update takes about
+# 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations).
+# The most expensive cells start first, so a long cell does not begin last while workers idle.
+UPDATE_COST = {"bcq": 20.0, "progressive": 5.0}
+
+
+@dataclass
+class SweepSummary:
+    ran: int  # cells run by this call
+    skipped: int  # cells already finished before it
+    failed: list[tuple[str, str]]  # (cell label, error) of the cells that failed or could not start
+
+
+def batch_info_path(out: Path, batch: str) -> Path:
+    return out / "batches" / f"{batch}.json"
+
+
+def write_batch_info(out: Path, batch: str, dataset: str) -> None:
+    """Store a batch's attributes (env, agent, final-policy statistics, evaluation curve) as
+    ``batches/<batch>.json``: the report reads them without opening the batch itself."""
+    b = load_batch(dataset)
+    info = {"batch": batch, "dataset": dataset, "transitions": len(b), **b.attrs}
+    write_json(batch_info_path(out, batch), json.loads(json.dumps(info, default=json_default)))
+
+
+def _check_spec(sweep: Sweep, out: Path) -> None:
+    """Write ``sweep.json``, or check that the directory holds this same sweep."""
+    path = out / "sweep.json"
+    spec = json.loads(json.dumps(sweep.spec, default=json_default))
+    if path.exists():
+        try:
+            stored = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{path}: unreadable ({e})") from None
+        if stored != spec:
+            raise ConfigError(f"{out}: holds a different sweep (sweep.json differs); choose another --out")
+    else:
+        write_json(path, spec)
+
+
+class _Inline:
+    """Runs each cell in this process when it is submitted."""
+
+    slots = 1
+
+    def __init__(self):
+        self.done: list[tuple[object, tuple]] = []
+
+    def submit(self, cell):
+        self.done.append((cell, run_cell(cell)))
+
+    def wait_one(self):
+        return self.done.pop(0)
+
+    def close(self):
+        pass
+
+
+class _Pool:
+    """N spawned worker processes, each pinned to its own core (fork deadlocks under JAX)."""
+
+    def __init__(self, workers: int):
+        ctx = multiprocessing.get_context("spawn")
+        cores = ctx.Queue()
+        available = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+        for i in range(workers):
+            cores.put(available[i % len(available)])
+        self.slots = workers
+        self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=pin_to_core, initargs=(cores,))
+        self.futures = {}
+
+    def submit(self, cell):
+        self.futures[self.pool.submit(run_cell, cell)] = cell
+
+    def wait_one(self):
+        done, _ = wait(self.futures, return_when=FIRST_COMPLETED)
+        future = next(iter(done))
+        return self.futures.pop(future), future.result()
+
+    def close(self):
+        self.pool.shutdown(cancel_futures=True)
+
+
+class _Ray:
+    """One Ray task per cell on the cluster at ``address`` (None starts a local Ray instance)."""
+
+    slots = 1 << 30  # Ray queues the tasks itself
+
+    def __init__(self, address: str | None, workers: int):
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--backend ray needs Ray: pip install 'bail[ray]'") from None
+        self.ray = ray
+        if not ray.is_initialized():
+            kwargs = {} if address else {"num_cpus": workers}
+            try:
+                ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
+            except (ConnectionError, RuntimeError, ValueError) as e:
+                raise ConfigError(f"cannot connect to the Ray cluster at {address}: {e}") from None
+        self.task = ray.remote(num_cpus=1)(run_cell)
+        self.refs = {}
+
+    def submit(self, cell):
+        self.refs[self.task.remote(cell)] = cell
+
+    def wait_one(self):
+        (ref,), _ = self.ray.wait(list(self.refs), num_returns=1)
+        return self.refs.pop(ref), self.ray.get(ref)
+
+    def close(self):
+        pass
+
+
+def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: int = 1,
+              address: str | None = None, log: Callable[[str], None] = print) -> SweepSummary:
+    """Run every unfinished cell of ``sweep`` under ``out``; returns what ran, was skipped or failed.
+
+    ``workers`` is the number of local processes (1: this process) or, with ``backend="ray"`` and
+    no ``address``, the CPUs of the local Ray instance.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    if workers < 1:
+        raise ConfigError("--workers must be positive")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_spec(sweep, out)
+    collected = {c.batch: c for c in sweep.collect}
+    for name, dataset in sweep.batch_sources.items():
+        exists = name not in collected or collected[name].path.exists()
+        if exists and not batch_info_path(out, name).exists():
+            write_batch_info(out, name, dataset)
+
+    todo_collect = [c for c in sweep.collect if not c.path.exists()]
+    todo_train = [t for t in sweep.train if not (t.out / "policy.safetensors").exists()]
+    skipped = len(sweep.collect) + len(sweep.train) - len(todo_collect) - len(todo_train)
+    missing = {c.batch for c in todo_collect}
+    todo_train.sort(key=lambda t: -UPDATE_COST.get(t.config.algo, 1.0))
+    ready: list[CollectCell | TrainCell] = todo_collect + [t for t in todo_train if t.needs not in missing]
+    waiting = [t for t in todo_train if t.needs in missing]
+    total = len(ready) + len(waiting)
+    log(f"sweep {sweep.name}: {total} cells to run, {skipped} already finished ({backend} backend)")
+    if total == 0:
+        return SweepSummary(0, skipped, [])
+
+    if backend == "ray":
+        executor = _Ray(address, workers)
+    else:
+        executor = _Inline() if workers == 1 else _Pool(workers)
+    ran, failed, in_flight = 0, [], 0
+    try:
+        while ready or in_flight:
+            while ready and in_flight < executor.slots:
+                executor.submit(ready.pop(0))
+                in_flight += 1
+            cell, (ok, summary, seconds) = executor.wait_one()
+            in_flight -= 1
+            ran += 1
+            log(f"[{ran}/{total}] {cell.label}: {'' if ok else 'FAILED: '}{summary} ({seconds:.0f} s)")
+            if not ok:
+                failed.append((cell.label, summary))
+            if isinstance(cell, CollectCell):
+                if ok:
+                    write_batch_info(out, cell.batch, str(cell.path))
+                    ready += [t for t in waiting if t.needs == cell.batch]
+                else:
+                    failed += [(t.label, f"its batch {cell.batch} failed") for t in waiting if t.needs == cell.batch]
+                    ran += sum(t.needs == cell.batch for t in waiting)
+                waiting = [t for t in waiting if t.needs != cell.batch]
+    finally:
+        executor.close()
+    return SweepSummary(ran, skipped, failed)
+
+
+def raise_on_failures(summary: SweepSummary) -> None:
+    """Raise a BailError naming the first failure if any cell failed."""
+    if summary.failed:
+        label, error = summary.failed[0]
+        raise BailError(f"{len(summary.failed)} cell(s) failed; first: {label}: {error}")

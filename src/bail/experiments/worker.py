@@ -1,0 +1,52 @@
+"""What one worker does with one cell. Imports nothing heavy at module level, so a worker process
+can pin itself to a core before JAX is imported (DESIGN 3: the XLA thread flags do not pin)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+
+def pin_to_core(cores) -> None:
+    """Process-pool initializer: take one core id from the ``cores`` queue and run on it alone."""
+    core = cores.get()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {core})
+
+
+def run_cell(cell) -> tuple[bool, str, float]:
+    """Run a CollectCell or TrainCell to completion, resuming whatever an interrupted attempt left.
+
+    Returns (succeeded, one-line summary or error, seconds). Errors are returned, not raised, so
+    one bad cell does not stop a sweep and every backend reports failures the same way.
+    """
+    from bail.errors import BailError
+    from bail.files import one_line
+
+    start = time.perf_counter()
+    try:
+        summary = _collect(cell) if hasattr(cell, "path") else _train(cell)
+        return True, summary, time.perf_counter() - start
+    except BailError as e:
+        return False, one_line(e), time.perf_counter() - start
+    except Exception as e:  # noqa: BLE001 - a bug, not bad input: still only this cell's failure
+        return False, f"{type(e).__name__}: {one_line(e)}", time.perf_counter() - start
+
+
+def _collect(cell) -> str:
+    from bail.collect import collect_to_file
+
+    batch = collect_to_file(cell.config, cell.path, resume=True, progress=False)
+    return (f"{len(batch)} transitions, final policy {batch.attrs['final_policy_mean']:.1f} ± "
+            f"{batch.attrs['final_policy_std']:.1f}")
+
+
+def _train(cell) -> str:
+    from bail.train import train
+
+    resume = (cell.out / "config.json").exists()
+    result = train(None if resume else cell.config, cell.out, progress=False, resume=resume)
+    last = result.metrics[-1]
+    if last["return_mean"] == "":
+        return f"{last['update']} updates (no evaluation)"
+    return f"return {float(last['return_mean']):.1f} ± {float(last['return_std']):.1f} after {last['update']} updates"

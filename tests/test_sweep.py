@@ -1,0 +1,174 @@
+"""`bail sweep` and `bail report`: grid parsing, resuming, the local and Ray backends, the report."""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bail.cli import main
+from bail.errors import ConfigError
+from bail.experiments.grid import sweep_from_spec
+from bail.experiments.report import behaviour_stats, report
+from bail.experiments.runner import run_sweep
+
+TRAIN = {"updates": 40, "eval_every": 20, "eval_episodes": 1}
+
+
+def spec(dataset, algos=("bail", "bc"), seeds=(0,), **extra):
+    return {"name": "t", "seeds": list(seeds), "algos": list(algos), "train": dict(TRAIN),
+            "variants": {"no-clip": {"algo": "bail", "clip": False}},
+            "batches": [{"env": "Hopper-v5", "dataset": str(dataset), "name": "tiny"}], **extra}
+
+
+def write_toml(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_grid_expands_batches_algos_and_seeds(tmp_path):
+    s = {"seeds": [0, 1], "algos": ["bail", "no-clip", "bcq"], "variants": {"no-clip": {"algo": "bail", "clip": False}},
+         "batches": [{"env": "Hopper-v5", "agent": "ddpg", "steps": 500, "seeds": [0, 1]},
+                     {"env": "Walker2d-v5", "dataset": "shipped", "name": "w"}]}
+    sweep = sweep_from_spec(s, tmp_path)
+    assert [c.batch for c in sweep.collect] == ["Hopper-v5-ddpg-sigma0.5-b0", "Hopper-v5-ddpg-sigma0.5-b1"]
+    assert len(sweep.train) == 3 * 2 * 3
+    cell = next(t for t in sweep.train if t.variant == "no-clip" and t.seed == 1 and t.batch == "w")
+    assert cell.config.algo == "bail" and not cell.config.selection.envelope.clip
+    assert cell.out == tmp_path / "runs" / "w" / "no-clip" / "s1" and cell.needs is None
+    assert all(t.needs == t.batch for t in sweep.train if t.batch.startswith("Hopper"))
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"algos": ["nope"]}, "algos must list"),
+    ({"train": {"updatez": 3}}, "unknown key"),
+    ({"variants": {"v": {"algo": "bail", "clipp": 1}}}, "unknown key"),
+    ({"variants": {"v": {"algo": "zzz"}}}, "algo must be one of"),
+    ({"seeds": []}, "seeds must be"),
+    ({"batches": []}, "at least one"),
+    ({"batches": [{"agent": "ddpg"}]}, "env is required"),
+    ({"batches": [{"env": "Hopper-v5", "dataset": "a"}, {"env": "Hopper-v5", "dataset": "b/a"}]}, "both named"),
+    ({"batches": [{"env": "Hopper-v5", "dataset": "a", "steps": 5}]}, "no collection keys"),
+    ({"batches": [{"env": "Hopper-v5", "steps": -5}]}, "steps must be positive"),
+])
+def test_grid_rejects_malformed_specs(tmp_path, bad, message):
+    s = {"batches": [{"env": "Hopper-v5", "dataset": "x.h5"}], **bad}
+    with pytest.raises(ConfigError, match=message):
+        sweep_from_spec(s, tmp_path)
+
+
+def test_cli_sweep_errors_are_one_line(tmp_path, capsys):
+    assert main(["sweep", "--config", str(tmp_path / "missing.toml")]) == 2
+    bad = write_toml(tmp_path / "bad.toml", "name = [\n")
+    assert main(["sweep", "--config", str(bad)]) == 2
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("bail: error:") for line in err)
+
+
+def test_local_sweep_then_report_and_resume(tiny_h5, tmp_path):
+    out = tmp_path / "exp"
+    sweep = sweep_from_spec(spec(tiny_h5, algos=("bail", "bc", "no-clip")), out)
+    summary = run_sweep(sweep, out, log=lambda _: None)
+    assert (summary.ran, summary.skipped, summary.failed) == (3, 0, [])
+    for cell in sweep.train:
+        assert (cell.out / "policy.safetensors").exists()
+    stamps = {c.out: (c.out / "policy.safetensors").stat().st_mtime_ns for c in sweep.train}
+    again = run_sweep(sweep, out, log=lambda _: None)
+    assert (again.ran, again.skipped) == (0, 3)
+    assert stamps == {c.out: (c.out / "policy.safetensors").stat().st_mtime_ns for c in sweep.train}
+
+    written = {p.name for p in report(out)}
+    assert {"table1.md", "table1.csv", "ablation_clipping.png", "envelope_tiny.png"} <= written
+    table = (out / "report" / "table1.md").read_text()
+    finals = [float(list(csv.DictReader((c.out / "metrics.csv").read_text().splitlines()))[-1]["return_mean"])
+              for c in sweep.train if c.variant == "bail"]
+    assert f"{np.mean(finals):.1f} ± 0.0" in table
+
+
+def test_a_different_sweep_in_the_same_directory_is_refused(tiny_h5, tmp_path):
+    out = tmp_path / "exp"
+    run_sweep(sweep_from_spec(spec(tiny_h5, algos=("bc",)), out), out, log=lambda _: None)
+    with pytest.raises(ConfigError, match="different sweep"):
+        run_sweep(sweep_from_spec(spec(tiny_h5, algos=("bail",)), out), out, log=lambda _: None)
+
+
+def test_report_is_reproduced_from_the_small_files_alone(tiny_h5, tmp_path):
+    out = tmp_path / "exp"
+    run_sweep(sweep_from_spec(spec(tiny_h5, seeds=(0, 1)), out), out, log=lambda _: None)
+    report(out)
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("*.safetensors", "report"))
+    report(copy)
+    for name in ("table1.md", "table1.csv"):
+        assert (copy / "report" / name).read_text() == (out / "report" / name).read_text()
+
+
+def test_behaviour_stats_pool_the_final_evaluations():
+    # two batches whose final evaluations were [1, 3] and [5, 7]: mean 4, population std sqrt(5)
+    m, s = behaviour_stats([{"final_policy_mean": 2.0, "final_policy_std": 1.0},
+                            {"final_policy_mean": 6.0, "final_policy_std": 1.0}])
+    assert m == pytest.approx(4.0) and s == pytest.approx(np.std([1, 3, 5, 7]))
+
+
+def test_sweep_with_a_collected_batch_and_two_workers(tmp_path):
+    toml = write_toml(tmp_path / "s.toml", """
+name = "c"
+seeds = [0, 1]
+algos = ["bc"]
+[train]
+updates = 30
+eval_every = 30
+eval_episodes = 1
+[[batches]]
+env = "Hopper-v5"
+agent = "ddpg"
+steps = 300
+start_steps = 100
+""")
+    out = tmp_path / "c"
+    assert main(["sweep", "--config", str(toml), "--out", str(out), "--workers", "2"]) == 0
+    info = json.loads((out / "batches" / "Hopper-v5-ddpg-sigma0.5-b0.json").read_text())
+    assert info["transitions"] == 300 and "final_policy_mean" in info
+    assert all((out / "runs" / "Hopper-v5-ddpg-sigma0.5-b0" / "bc" / f"s{s}" / "policy.safetensors").exists()
+               for s in (0, 1))
+
+
+def test_killed_sweep_resumes_without_redoing_finished_cells(tiny_h5, tmp_path):
+    toml_lines = ['name = "k"', "seeds = [0, 1, 2, 3]", 'algos = ["bc"]', "[train]", "updates = 400",
+                  "eval_every = 100", "eval_episodes = 1", "[[batches]]", 'env = "Hopper-v5"',
+                  f'dataset = "{tiny_h5}"', 'name = "tiny"']
+    toml = write_toml(tmp_path / "k.toml", "\n".join(toml_lines) + "\n")
+    out = tmp_path / "k"
+    cmd = [sys.executable, "-m", "bail.cli", "sweep", "--config", str(toml), "--out", str(out)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL)
+    first = out / "runs" / "tiny" / "bc" / "s0" / "policy.safetensors"
+    deadline = time.time() + 120
+    while not first.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert first.exists()
+    stamp = first.stat().st_mtime_ns
+    done = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    assert "1 already finished" in done or "2 already finished" in done
+    assert first.stat().st_mtime_ns == stamp
+    assert all((out / "runs" / "tiny" / "bc" / f"s{i}" / "policy.safetensors").exists() for i in range(4))
+
+
+def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
+    ray = pytest.importorskip("ray")
+    out = tmp_path / "r"
+    sweep = sweep_from_spec(spec(tiny_h5, algos=("bc", "recent")), out)
+    try:
+        summary = run_sweep(sweep, out, backend="ray", workers=2, log=lambda _: None)
+    finally:
+        ray.shutdown()
+    assert (summary.ran, summary.failed) == (2, [])
+    assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
