@@ -58,17 +58,22 @@ def hopper_like(m: int, seed=0):
                  obs[1:], np.zeros(m, bool), np.arange(m) % 1000 == 999, {"env_id": "Hopper-v5"})
 
 
+def bc_seeds_program(seeds=1, m=100_000):
+    """A jitted, vmapped BC scan ``f(state, keys, x, y, n)`` over ``seeds`` seeds, with its inputs."""
+    import jax
+    from bail.imitation import BCConfig, bc_program
+    b = hopper_like(m)
+    program = bc_program(b.observations, b.actions, -np.ones(3, np.float32), np.ones(3, np.float32), BCConfig())
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    state = jax.vmap(program.init)(keys)
+    f = jax.jit(jax.vmap(program.run, in_axes=(0, 0, None, None, None)), static_argnums=4)
+    return f, state, keys, program.data
+
+
 def bench_bc(n=5000, seeds=1) -> float:
     """Seconds per BC update (400×300, batch 100) inside the jitted scan, for ``seeds`` vmapped seeds."""
     import jax
-    import jax.numpy as jnp
-    from bail.imitation import BCConfig, _bc_program
-    b = hopper_like(100_000)
-    x, y = jnp.asarray(b.observations), jnp.asarray(b.actions)
-    init, run = _bc_program(11, 3, -np.ones(3, np.float32), np.ones(3, np.float32), BCConfig())
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    state = jax.vmap(init)(keys)
-    f = jax.jit(jax.vmap(run, in_axes=(0, 0, None, None, None)), static_argnums=4)
+    f, state, keys, (x, y) = bc_seeds_program(seeds)
     jax.block_until_ready(f(state, keys, x, y, n))
     return timed(lambda: jax.block_until_ready(f(state, keys, x, y, n)), 2) / n
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bail.cli import main
-from bail.errors import ConfigError
+from bail.errors import BailError, ConfigError
 from bail.experiments.grid import sweep_from_spec
 from bail.experiments.report import behaviour_stats, report
 from bail.experiments.runner import run_sweep
@@ -56,10 +56,12 @@ def test_grid_expands_batches_algos_and_seeds(tmp_path):
     ({"batches": [{"env": "Hopper-v5", "dataset": "a"}, {"env": "Hopper-v5", "dataset": "b/a"}]}, "both named"),
     ({"batches": [{"env": "Hopper-v5", "dataset": "a", "steps": 5}]}, "no collection keys"),
     ({"batches": [{"env": "Hopper-v5", "steps": -5}]}, "steps must be positive"),
+    ({"batches": [{"env": "Hopper-v5", "agent": "ppo"}]}, "agent must be one of"),
+    ({"batches": [{"env": "NoSuchEnv-v0"}]}, "NoSuchEnv"),
 ])
 def test_grid_rejects_malformed_specs(tmp_path, bad, message):
     s = {"batches": [{"env": "Hopper-v5", "dataset": "x.h5"}], **bad}
-    with pytest.raises(ConfigError, match=message):
+    with pytest.raises(BailError, match=message):
         sweep_from_spec(s, tmp_path)
 
 
@@ -172,3 +174,13 @@ def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
         ray.shutdown()
     assert (summary.ran, summary.failed) == (2, [])
     assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
+
+
+@pytest.mark.parametrize("name", ["paper", "quick", "low_noise"])
+def test_shipped_experiment_configs_parse(name, tmp_path):
+    from pathlib import Path
+
+    from bail.experiments.grid import read_sweep
+    sweep = read_sweep(Path(__file__).parent.parent / "experiments" / f"{name}.toml", tmp_path)
+    assert sweep.name == name and sweep.train
+    assert {t.variant for t in sweep.train} >= {"bail", "bc", "bcq"}

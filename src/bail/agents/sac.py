@@ -27,7 +27,7 @@ import numpy as np
 import optax
 
 from bail.agents.ddpg import OffPolicyAgent, Replay, host_copy, soft_update
-from bail.agents.td3 import Critics, init_twin_critic, twin_q
+from bail.agents.td3 import Critics, init_twin_critic, twin_critic_loss, twin_q
 from bail.nets import Params, init_mlp, mlp, mlp_numpy
 
 
@@ -124,11 +124,7 @@ def update_many(state: SACState, replay: Replay, size: jax.Array, n: jax.Array, 
         next_q = jnp.minimum(*twin_q(state.critic_target, next_obs, next_act))
         target = jax.lax.stop_gradient(rew + config.gamma * (1.0 - done) * (next_q - alpha * next_log_prob))
 
-        def critic_loss_fn(c):
-            q1, q2 = twin_q(c, obs, act)
-            return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2)
-
-        critic_loss, grads = jax.value_and_grad(critic_loss_fn)(state.critic)
+        critic_loss, grads = jax.value_and_grad(twin_critic_loss)(state.critic, obs, act, target)
         updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, updates)
 

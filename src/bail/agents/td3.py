@@ -60,6 +60,12 @@ def twin_q(critics: Critics, obs: jax.Array, act: jax.Array) -> tuple[jax.Array,
     return mlp(critics[0], x)[..., 0], mlp(critics[1], x)[..., 0]
 
 
+def twin_critic_loss(critic: Critics, obs: jax.Array, act: jax.Array, target: jax.Array) -> jax.Array:
+    """Σ_j mean (Q_j(s, a) − y)²: both critics regressed on the same target."""
+    q1, q2 = twin_q(critic, obs, act)
+    return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2)
+
+
 # --- TD3 ------------------------------------------------------------------------------------------
 
 class TD3State(NamedTuple):
@@ -119,11 +125,7 @@ def update_many(state: TD3State, replay: Replay, size: jax.Array, n: jax.Array, 
         target = jax.lax.stop_gradient(
             rew + config.gamma * (1.0 - done) * jnp.minimum(*twin_q(state.critic_target, next_obs, next_act)))
 
-        def critic_loss_fn(c):
-            q1, q2 = twin_q(c, obs, act)
-            return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2)
-
-        critic_loss, grads = jax.value_and_grad(critic_loss_fn)(state.critic)
+        critic_loss, grads = jax.value_and_grad(twin_critic_loss)(state.critic, obs, act, target)
         updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, updates)
 

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bail.agents.ddpg import soft_update
 from bail.errors import CheckpointError
 from bail.loop import Program
 from bail.nets import (
@@ -151,10 +152,6 @@ def actor_loss(actor: Params, critic: Params, obs: jax.Array, sampled: jax.Array
     return -jnp.mean(mlp(first_critic(critic), jnp.concatenate([obs, act], -1)))
 
 
-def _soft_update(target: Params, online: Params, tau: float) -> Params:
-    return jax.tree.map(lambda t, o: (1 - tau) * t + tau * o, target, online)
-
-
 # --- program -----------------------------------------------------------------------------------
 
 def bcq_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
@@ -220,8 +217,8 @@ def bcq_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarr
             actor = optax.apply_updates(state.actor, updates)
 
             # θ' ← τθ + (1 − τ)θ', φ' ← τφ + (1 − τ)φ'.
-            state = BCQState(vae, actor, critic, _soft_update(state.actor_target, actor, config.tau),
-                             _soft_update(state.critic_target, critic, config.tau),
+            state = BCQState(vae, actor, critic, soft_update(state.actor_target, actor, config.tau),
+                             soft_update(state.critic_target, critic, config.tau),
                              vae_opt, actor_opt, critic_opt)
             return state, (c_loss, a_loss, v_loss)
 

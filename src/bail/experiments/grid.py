@@ -28,8 +28,8 @@ Example (``experiments/quick.toml``)::
     seeds = [0]                                   # one batch per seed
 
     [[batches]]                                   # an existing file ("shipped" = the packaged batch)
-    env = "Hopper-v5"
-    dataset = "shipped"
+    env = "Hopper-v5"                             # or minari:<id>; paths are relative to the
+    dataset = "shipped"                           # working directory, like bail train --dataset
 """
 
 from __future__ import annotations
@@ -39,8 +39,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from bail.agents import AGENTS
 from bail.algos.bail import SelectionConfig
 from bail.collect import CollectConfig
+from bail.envs import env_spaces
 from bail.errors import ConfigError
 from bail.train import ALGOS, TrainConfig, shipped_batch_path
 
@@ -169,6 +171,9 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
         b = _table(b, f"[[batches]] #{i + 1}", BATCH_KEYS)
         if "env" not in b:
             raise ConfigError(f"[[batches]] #{i + 1}: env is required")
+        env_spaces(b["env"])  # an unknown env id fails here, not hours later in a cell
+        if b.get("agent", "ddpg") not in AGENTS:
+            raise ConfigError(f"[[batches]] #{i + 1}: agent must be one of {', '.join(AGENTS)}")
         if "dataset" in b:
             if any(k in b for k in ("agent", "noise", "steps", "seeds", "start_steps")):
                 raise ConfigError(f"[[batches]] #{i + 1}: a dataset entry takes no collection keys")

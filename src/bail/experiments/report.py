@@ -29,6 +29,9 @@ FIGURES = (  # file, title, algorithms compared (drawn when at least two of them
     ("ablation_augmentation.png", "Ablation: return augmentation", ("bail", "no-augment")),
     ("bail_td_vs_border.png", "BAIL-TD vs BAIL (border)", ("bail", "bail-td")),
 )
+LABELS = {"bail": "BAIL", "bail-td": "BAIL-TD", "bc": "BC", "bcq": "BCQ", "highest": "Highest returns",
+          "recent": "Recent data", "progressive": "Progressive BAIL", "no-clip": "BAIL, no clipping",
+          "no-augment": "BAIL, no augmentation"}  # figure legends; other variants keep their names
 
 
 @dataclass
@@ -164,7 +167,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
                 n = min((len(r.returns) for r in group), default=0)
                 if n:
                     y = np.stack([r.returns[:n] for r in group])
-                    curves[a] = (group[0].updates[:n], y.mean(0), y.std(0))
+                    curves[LABELS.get(a, a)] = (group[0].updates[:n], y.mean(0), y.std(0))
             if curves:
                 panels[b] = curves
         plot_curves(panels, behaviour, out / name, title)

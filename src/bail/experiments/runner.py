@@ -28,6 +28,11 @@ BACKENDS = ("local", "ray")
 UPDATE_COST = {"bcq": 20.0, "progressive": 5.0}
 
 
+def _cost(cell: CollectCell | TrainCell) -> float:
+    """Scheduling priority: batches first (training cells wait for them), then the costliest."""
+    return float("inf") if isinstance(cell, CollectCell) else UPDATE_COST.get(cell.config.algo, 1.0)
+
+
 @dataclass
 class SweepSummary:
     ran: int  # cells run by this call
@@ -160,8 +165,8 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
     todo_train = [t for t in sweep.train if not (t.out / "policy.safetensors").exists()]
     skipped = len(sweep.collect) + len(sweep.train) - len(todo_collect) - len(todo_train)
     missing = {c.batch for c in todo_collect}
-    todo_train.sort(key=lambda t: -UPDATE_COST.get(t.config.algo, 1.0))
     ready: list[CollectCell | TrainCell] = todo_collect + [t for t in todo_train if t.needs not in missing]
+    ready.sort(key=_cost, reverse=True)
     waiting = [t for t in todo_train if t.needs in missing]
     total = len(ready) + len(waiting)
     log(f"sweep {sweep.name}: {total} cells to run, {skipped} already finished ({backend} backend)")
@@ -188,6 +193,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
                 if ok:
                     write_batch_info(out, cell.batch, str(cell.path))
                     ready += [t for t in waiting if t.needs == cell.batch]
+                    ready.sort(key=_cost, reverse=True)
                 else:
                     failed += [(t.label, f"its batch {cell.batch} failed") for t in waiting if t.needs == cell.batch]
                     ran += sum(t.needs == cell.batch for t in waiting)
