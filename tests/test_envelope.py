@@ -97,3 +97,13 @@ def test_fit_is_deterministic():
     b = fit_envelope(obs, G, seed=3, batch_size=100, max_epochs=3)
     np.testing.assert_array_equal(a.values(obs), b.values(obs))
     assert math.isclose(a.clip, b.clip)
+
+
+@pytest.mark.parametrize("n", [1, 2, 10, 1000, 70_000])
+def test_host_permutation_is_jax_permutation_bit_for_bit(n):
+    import jax
+
+    from bail.envelope import permutation
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        np.testing.assert_array_equal(permutation(key, n), np.asarray(jax.random.permutation(key, n)))

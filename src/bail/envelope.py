@@ -117,6 +117,20 @@ def _split(returns: np.ndarray, holdout: float, rng: np.random.Generator) -> tup
     return train, val
 
 
+def permutation(key: jax.Array, n: int) -> np.ndarray:
+    """``jax.random.permutation(key, n)`` bit for bit, with its sorts done by NumPy.
+
+    JAX shuffles ``arange(n)`` by stable sorts on fresh random 32-bit keys, ⌈3 ln n / ln(2³² − 1)⌉
+    times. On 800 k training samples XLA:CPU's two sorts took about 40 % of an envelope epoch
+    (``bench/profile.py``); NumPy's stable argsort of the same keys is several times faster.
+    """
+    x = np.arange(n, dtype=np.int32)
+    for _ in range(int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))):
+        key, sub = jax.random.split(key)
+        x = x[np.argsort(np.asarray(jax.random.bits(sub, (n,), jnp.uint32)), kind="stable")]
+    return x
+
+
 def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, progress: bool = False,
                  config: EnvelopeConfig | None = None, **overrides) -> Envelope:
     """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.2).
@@ -159,8 +173,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
 
     # The data are arguments, not closed-over constants: XLA would copy constants into the program.
     @jax.jit
-    def epoch(params, opt_state, key, x, g, train_dev):
-        """One pass over shuffled training minibatches as a lax.scan; returns the mean train loss."""
+    def epoch(params, opt_state, perm, x, g, train_dev):
+        """One pass over the minibatches ``train_dev[perm]`` as a lax.scan; returns the mean train loss."""
         def step(carry, batch_idx):
             params, opt_state = carry
             idx = train_dev[batch_idx]
@@ -168,7 +182,6 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
             updates, opt_state = opt.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), loss
 
-        perm = jax.random.permutation(key, train_dev.shape[0])[: n_batches * bs].reshape(n_batches, bs)
         (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), perm)
         return params, opt_state, losses.mean()
 
@@ -189,7 +202,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     for ep in bar:
         tic = time.perf_counter()
         key, k = jax.random.split(key)
-        params, opt_state, train_loss = epoch(params, opt_state, k, x, g, train_dev)
+        perm = permutation(k, len(train_idx))[: n_batches * bs].reshape(n_batches, bs)
+        params, opt_state, train_loss = epoch(params, opt_state, perm, x, g, train_dev)
         vl = float(val_loss(params, *val_data))
         history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl,
                         "seconds": time.perf_counter() - tic})
