@@ -164,6 +164,7 @@ def main() -> None:
     p.add_argument("--torch-python", default=sys.executable)
     p.add_argument("--d3rlpy-python", help="interpreter with d3rlpy installed, for its BC figure")
     p.add_argument("--pipeline-updates", type=int, default=100_000)
+    p.add_argument("--tag", help="results file bench/results/<date>-<tag>.json (keeps the day's other runs)")
     args = p.parse_args()
 
     r: dict = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, "
@@ -191,7 +192,7 @@ def main() -> None:
         r["d3rlpy"] = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"error": out.stderr[-500:]}
 
     report(r)
-    path = HERE / "results" / f"{r['date']}.json"
+    path = HERE / "results" / f"{r['date']}{'-' + args.tag if args.tag else ''}.json"
     path.write_text(json.dumps(r, indent=2) + "\n")
     print(f"\nwritten {path}")
 

@@ -122,7 +122,7 @@ def permutation(key: jax.Array, n: int) -> np.ndarray:
 
     JAX shuffles ``arange(n)`` by stable sorts on fresh random 32-bit keys, ⌈3 ln n / ln(2³² − 1)⌉
     times. On 800 k training samples XLA:CPU's two sorts took about 40 % of an envelope epoch
-    (``bench/profile.py``); NumPy's stable argsort of the same keys is several times faster.
+    (``bench/xla_profile.py``); NumPy's stable argsort of the same keys is several times faster.
     """
     x = np.arange(n, dtype=np.int32)
     for _ in range(int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))):

@@ -1,6 +1,6 @@
 """Profile of the steps that miss their targets (issue 4), with JAX's profiler.
 
-    python bench/profile.py            # about 2 minutes on 2 cores; traces under /tmp/bail-profile
+    python bench/xla_profile.py            # about 2 minutes on 2 cores; traces under /tmp/bail-profile
 
 For each workload it records a trace (``jax.profiler.trace``) of compiled, warmed-up calls and
 prints the XLA:CPU operations that took the most time, summed over all threads, plus the share
