@@ -18,3 +18,14 @@ def tiny_h5(tmp_path):
     path = tmp_path / "tiny.h5"
     save_batch(hopper_like_batch(), path)
     return path
+
+
+def assert_collected_batch_is_well_formed(b: Batch, steps: int) -> None:
+    """What every `collect` batch guarantees: length, float32 actions within [-1, 1], every episode
+    ending with exactly one flag, and consecutive transitions chained inside episodes."""
+    assert len(b) == steps and b.actions.dtype == np.float32
+    ends = b.terminals | b.timeouts
+    assert ends[-1] and not np.any(b.terminals & b.timeouts)
+    inside = ~ends[:-1]
+    np.testing.assert_array_equal(b.next_observations[:-1][inside], b.observations[1:][inside])
+    assert np.all(np.abs(b.actions) <= 1)

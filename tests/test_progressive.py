@@ -57,18 +57,18 @@ def test_minibatch_selection_matches_brute_force(seed):
 def test_default_fraction_keeps_a_quarter_of_the_minibatch():
     rng = np.random.default_rng(0)
     G, V = jnp.asarray(rng.normal(size=1000), jnp.float32), jnp.asarray(rng.normal(size=1000), jnp.float32)
-    assert int(minibatch_mask(G, V, kept_fraction(jnp.int32(0), ProgressiveConfig())).sum()) == 250
+    assert int(minibatch_mask(G, V, kept_fraction(jnp.int32(0), 0.25, ProgressiveConfig())).sum()) == 250
 
 
 def test_fraction_is_constant_or_annealed_linearly():
-    constant, annealed = ProgressiveConfig(fraction=0.25), ProgressiveConfig(fraction=0.25, anneal_updates=100)
+    constant, annealed = ProgressiveConfig(), ProgressiveConfig(anneal_updates=100)
     for t in range(160):
         expected = 1 - (1 - 0.25) * t / 100 if t < 100 else 0.25
-        assert float(kept_fraction(jnp.int32(t), annealed)) == pytest.approx(expected, abs=1e-6)
-        assert float(kept_fraction(jnp.int32(t), constant)) == pytest.approx(0.25, abs=1e-7)
-    step = jax.jit(kept_fraction, static_argnums=1)
-    assert float(step(jnp.int32(0), annealed)) == 1.0
-    assert float(step(jnp.int32(10 ** 6), annealed)) == pytest.approx(0.25, abs=1e-7)
+        assert float(kept_fraction(jnp.int32(t), 0.25, annealed)) == pytest.approx(expected, abs=1e-6)
+        assert float(kept_fraction(jnp.int32(t), 0.25, constant)) == pytest.approx(0.25, abs=1e-7)
+    step = jax.jit(kept_fraction, static_argnums=(1, 2))
+    assert float(step(jnp.int32(0), 0.25, annealed)) == 1.0
+    assert float(step(jnp.int32(10 ** 6), 0.25, annealed)) == pytest.approx(0.25, abs=1e-7)
 
 
 def toy_problem(seed=0, m=4000):
@@ -88,7 +88,7 @@ def toy_problem(seed=0, m=4000):
 def toy_run():
     s, actions, G, good_action = toy_problem()
     program = progressive_program(s, actions, G, -np.ones(1), np.ones(1),
-                                  ProgressiveConfig(minibatch=256), bc=SMALL_BC)
+                                  config=ProgressiveConfig(minibatch=256), bc=SMALL_BC)
     state = program.init(jax.random.PRNGKey(0))
     state, losses = jax.jit(program.run, static_argnames="n")(state, jax.random.PRNGKey(1), *program.data, n=750)
     return s, actions, G, good_action, program, state, losses
@@ -116,7 +116,7 @@ def test_policy_imitates_the_high_return_actions(toy_run):
 def test_resume_from_saved_state_is_bitwise_identical():
     s, actions, G, _ = toy_problem(1, m=500)
     program = progressive_program(s, actions, G, -np.ones(1), np.ones(1),
-                                  ProgressiveConfig(minibatch=64, anneal_updates=50), bc=SMALL_BC)
+                                  config=ProgressiveConfig(minibatch=64, anneal_updates=50), bc=SMALL_BC)
     states, losses = {}, {}
 
     def record(update, policy, loss, state):
@@ -134,9 +134,10 @@ def test_resume_from_saved_state_is_bitwise_identical():
     assert int(states[30].leaves[-1].reshape(())) == 30  # the annealing counter is part of the state
 
 
-@pytest.mark.parametrize("config", [ProgressiveConfig(fraction=0.0), ProgressiveConfig(fraction=1.5),
-                                    ProgressiveConfig(minibatch=0), ProgressiveConfig(anneal_updates=-1)])
-def test_invalid_options_are_rejected(config):
+@pytest.mark.parametrize("fraction, config", [(0.0, ProgressiveConfig()), (1.5, ProgressiveConfig()),
+                                              (0.25, ProgressiveConfig(minibatch=0)),
+                                              (0.25, ProgressiveConfig(anneal_updates=-1))])
+def test_invalid_options_are_rejected(fraction, config):
     s, actions, G, _ = toy_problem(2, m=10)
     with pytest.raises(ConfigError):
-        progressive_program(s, actions, G, -np.ones(1), np.ones(1), config)
+        progressive_program(s, actions, G, -np.ones(1), np.ones(1), fraction, config)

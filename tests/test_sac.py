@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_collected_batch_is_well_formed
 
 import bail.collect
 from bail.agents import SAC, SACConfig, make_agent
@@ -167,12 +168,7 @@ def tiny_batch():
 
 def test_collect_sac_batch(tiny_batch):
     b = tiny_batch
-    assert len(b) == TINY.steps and b.actions.dtype == np.float32
-    ends = b.terminals | b.timeouts
-    assert ends[-1] and not np.any(b.terminals & b.timeouts)
-    inside = ~ends[:-1]
-    np.testing.assert_array_equal(b.next_observations[:-1][inside], b.observations[1:][inside])
-    assert np.all(np.abs(b.actions) <= 1)
+    assert_collected_batch_is_well_formed(b, TINY.steps)
     a = b.attrs
     assert (a["agent"], a["start_steps"], a["eval_steps"]) == ("sac", 300, [300, 600])
     assert a["final_policy_mean"] == a["eval_returns"][-1] and a["final_policy_std"] == 0.0

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_collected_batch_is_well_formed
 
 from bail.agents import TD3, TD3Config, make_agent
 from bail.agents.ddpg import actor_apply
@@ -138,12 +139,7 @@ def tiny_batch():
 
 def test_collect_td3_batch(tiny_batch):
     b = tiny_batch
-    assert len(b) == TINY.steps and b.actions.dtype == np.float32
-    ends = b.terminals | b.timeouts
-    assert ends[-1] and not np.any(b.terminals & b.timeouts)
-    inside = ~ends[:-1]
-    np.testing.assert_array_equal(b.next_observations[:-1][inside], b.observations[1:][inside])
-    assert np.all(np.abs(b.actions) <= 1)
+    assert_collected_batch_is_well_formed(b, TINY.steps)
     assert np.mean(np.abs(b.actions[TINY.start_steps:]) == 1) > 0.0  # actor + N(0, 0.3²), clipped
     a = b.attrs
     assert (a["agent"], a["noise"], a["start_steps"], a["eval_steps"]) == ("td3", 0.3, 300, [300, 600])

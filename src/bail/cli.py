@@ -63,7 +63,6 @@ def _default_out(dataset: str | None, algo: str, seed: int) -> Path:
 
 def cmd_train(args) -> None:
     from bail.algos.bail import SelectionConfig
-    from bail.algos.progressive import ProgressiveConfig
     from bail.envelope import EnvelopeConfig
     from bail.train import TrainConfig, train
 
@@ -71,8 +70,7 @@ def cmd_train(args) -> None:
                                 envelope=replace(EnvelopeConfig(), clip=not args.no_clip))
     config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
                          eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
-                         clip_actions=args.clip_actions, selection=selection,
-                         progressive=ProgressiveConfig(fraction=args.fraction))
+                         clip_actions=args.clip_actions, selection=selection)
     if args.resume and not args.out:
         raise ConfigError("--resume needs --out, the run directory to continue")
     out = Path(args.out) if args.out else _default_out(args.dataset, args.algo, args.seed)
@@ -140,12 +138,12 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_collect(args) -> None:
-    from bail.collect import CollectConfig, collect_to_file
+    from bail.collect import CollectConfig, checkpoint_path, collect_to_file
 
     out = Path(args.out)
     if out.exists() and not args.resume:
         raise ConfigError(f"{out}: already exists; choose another --out")
-    checkpoint = out.with_name(out.name + ".ckpt")
+    checkpoint = checkpoint_path(out)
     if args.resume and not checkpoint.exists():
         print(f"no checkpoint {checkpoint}: starting from the beginning", file=sys.stderr)
     config = CollectConfig(env_id=args.env, agent=args.agent, noise=args.noise, steps=args.steps,

@@ -170,6 +170,12 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     return Batch(observations, actions, rewards, next_observations, terminals, timeouts, attrs)
 
 
+def checkpoint_path(out: str | Path) -> Path:
+    """Where :func:`collect_to_file` checkpoints a collection into ``out``: ``OUT.ckpt``."""
+    out = Path(out)
+    return out.with_name(out.name + ".ckpt")
+
+
 def collect_to_file(config: CollectConfig, out: str | Path, progress: bool = True,
                     checkpoint_every: int = 20_000, resume: bool = False,
                     command: str | None = None) -> Batch:
@@ -182,7 +188,7 @@ def collect_to_file(config: CollectConfig, out: str | Path, progress: bool = Tru
     out = Path(out)
     if out.suffix.lower() not in (".h5", ".hdf5", ".npz"):
         raise ConfigError(f"{out}: output must end in .h5, .hdf5 or .npz")
-    checkpoint = out.with_name(out.name + ".ckpt")
+    checkpoint = checkpoint_path(out)
     batch = collect(config, progress=progress, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
                     resume=resume)
     if command is None:

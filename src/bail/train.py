@@ -237,7 +237,8 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
                            batch.terminals, low, high, config.bcq, seed=config.seed), len(batch), None
     if config.algo == "progressive":
         G = batch_returns(batch, config.selection)
-        return progressive_program(batch.observations, batch.actions, G, low, high, config.progressive,
+        return progressive_program(batch.observations, batch.actions, G, low, high,
+                                   config.selection.fraction, config.progressive,
                                    config.selection.envelope, config.bc), len(batch), None
     sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
     program = bc_program(batch.observations[sel.mask], batch.actions[sel.mask], low, high, config.bc)

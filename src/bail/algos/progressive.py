@@ -42,7 +42,8 @@ from bail.nets import Params, Policy, init_mlp, mlp, obs_stats, to_numpy
 
 @dataclass(frozen=True)
 class ProgressiveConfig:
-    fraction: float = 0.25  # p, paper §4.2; the authors' progressive code: last_pct = 0.25
+    """Progressive BAIL's own settings; p comes from SelectionConfig.fraction, as for static BAIL."""
+
     minibatch: int = 1000  # b, the envelope's minibatch of Table 2; the authors' code: batch_size = 1000
     anneal_updates: int = 0  # > 0: p_t from 1 to p linearly over this many iterations; 0: constant p,
     #                          the authors' later code's default (pct_anneal_type = "constant")
@@ -58,16 +59,16 @@ class ProgressiveState(NamedTuple):
     update: jax.Array  # int32: iterations done, the t of p_t
 
 
-def kept_fraction(update: jax.Array, config: ProgressiveConfig) -> jax.Array:
-    """p_t of DESIGN 4.6 for iteration ``update`` (0-based), as float32.
+def kept_fraction(update: jax.Array, fraction: float, config: ProgressiveConfig) -> jax.Array:
+    """p_t of DESIGN 4.6 for iteration ``update`` (0-based) and p = ``fraction``, as float32.
 
     The constant p when ``anneal_updates`` is 0, else ``1 − (1 − p)·min(t, A)/A`` with
     A = ``anneal_updates``: 1 at t = 0, p from t = A on.
     """
     if config.anneal_updates <= 0:
-        return jnp.float32(config.fraction)
+        return jnp.float32(fraction)
     t = jnp.minimum(update, config.anneal_updates).astype(jnp.float32)
-    return 1.0 - (1.0 - config.fraction) * t / config.anneal_updates
+    return 1.0 - (1.0 - fraction) * t / config.anneal_updates
 
 
 def minibatch_mask(returns: jax.Array, values: jax.Array, fraction: jax.Array) -> jax.Array:
@@ -94,21 +95,22 @@ def masked_bc_loss(params: Params, obs: jax.Array, actions: jax.Array, mask: jax
 
 
 def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: np.ndarray,
-                        act_low: np.ndarray, act_high: np.ndarray,
+                        act_low: np.ndarray, act_high: np.ndarray, fraction: float = 0.25,
                         config: ProgressiveConfig = ProgressiveConfig(),
                         envelope: EnvelopeConfig = EnvelopeConfig(),  # noqa: B008 (frozen)
                         bc: BCConfig = BCConfig()) -> Program:  # noqa: B008 (frozen)
     """Progressive BAIL (DESIGN 4.6) as a :class:`bail.loop.Program`.
 
-    ``returns`` are the G of eq. (1) (``bail.algos.bail.batch_returns``). ``run`` is n iterations
+    ``returns`` are the G of eq. (1) (``bail.algos.bail.batch_returns``); ``fraction`` is p
+    (paper §4.2; the authors' progressive code: last_pct = 0.25). ``run`` is n iterations
     of the module docstring's steps 1–4 as one ``lax.scan``; its losses are the means of the BC
     loss on the kept rows and of the envelope loss of eq. (3) (both before their step);
     ``export`` gives the :class:`bail.nets.Policy`. Of ``envelope`` only the network, K, lr,
     weight decay and ``normalize_states`` apply; of ``bc`` the network, lr and
     ``normalize_states`` (the minibatch is ``config.minibatch``).
     """
-    if not 0.0 < config.fraction <= 1.0:
-        raise ConfigError(f"progressive fraction must be in (0, 1], got {config.fraction}")
+    if not 0.0 < fraction <= 1.0:
+        raise ConfigError(f"progressive fraction must be in (0, 1], got {fraction}")
     if config.minibatch < 1 or config.anneal_updates < 0:
         raise ConfigError("progressive minibatch must be positive and anneal_updates non-negative")
     obs = np.asarray(observations, np.float32)
@@ -142,7 +144,7 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
             upd, env_opt_state = env_opt.update(grads, state.envelope_opt, state.envelope)
             env_params = optax.apply_updates(state.envelope, upd)
 
-            keep = minibatch_mask(G, mlp(env_params, s_env)[:, 0], kept_fraction(state.update, config))
+            keep = minibatch_mask(G, mlp(env_params, s_env)[:, 0], kept_fraction(state.update, fraction, config))
             bc_loss, grads = jax.value_and_grad(masked_bc_loss)(state.policy, x_pol[idx], y[idx], keep,
                                                                 centre, half)
             upd, pol_opt_state = pol_opt.update(grads, state.policy_opt, state.policy)

@@ -70,8 +70,7 @@ class Variant:
         """``base`` with this variant's algorithm and selection settings."""
         selection = SelectionConfig(fraction=self.fraction, augment=self.augment,
                                     envelope=replace(base.selection.envelope, clip=self.clip))
-        return replace(base, algo=self.algo, selection=selection,
-                       progressive=replace(base.progressive, fraction=self.fraction))
+        return replace(base, algo=self.algo, selection=selection)
 
 
 @dataclass(frozen=True)

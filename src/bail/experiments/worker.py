@@ -21,11 +21,12 @@ def run_cell(cell) -> tuple[bool, str, float]:
     one bad cell does not stop a sweep and every backend reports failures the same way.
     """
     from bail.errors import BailError
+    from bail.experiments.grid import CollectCell
     from bail.files import one_line
 
     start = time.perf_counter()
     try:
-        summary = _collect(cell) if hasattr(cell, "path") else _train(cell)
+        summary = _collect(cell) if isinstance(cell, CollectCell) else _train(cell)
         return True, summary, time.perf_counter() - start
     except BailError as e:
         return False, one_line(e), time.perf_counter() - start
