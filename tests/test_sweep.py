@@ -184,3 +184,16 @@ def test_shipped_experiment_configs_parse(name, tmp_path):
     sweep = read_sweep(Path(__file__).parent.parent / "experiments" / f"{name}.toml", tmp_path)
     assert sweep.name == name and sweep.train
     assert {t.variant for t in sweep.train} >= {"bail", "bc", "bcq"}
+
+
+def test_bad_inputs_to_sweep_and_report_fail_in_one_line_and_write_nothing(tmp_path, capsys):
+    missing = write_toml(tmp_path / "m.toml", f'[[batches]]\nenv = "Hopper-v5"\ndataset = "{tmp_path / "no.h5"}"\n')
+    assert main(["sweep", "--config", str(missing), "--out", str(tmp_path / "m")]) == 2
+    assert not (tmp_path / "m").exists()
+    run = tmp_path / "exp" / "runs" / "b" / "bail" / "s0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text('{"seed": 0}')
+    (run / "metrics.csv").write_text("x,return_mean\n1,2\n")
+    assert main(["report", str(tmp_path / "exp")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("bail: error:") for line in err)

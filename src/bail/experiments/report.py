@@ -53,13 +53,13 @@ def read_runs(exp: Path) -> list[Run]:
             config = json.loads((run_dir / "config.json").read_text())
             with open(metrics, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
-        except (OSError, ValueError) as e:
-            raise ConfigError(f"{run_dir}: unreadable run ({e})") from None
-        if not rows or int(rows[-1]["update"]) < int(config["updates"]):
-            continue
-        runs.append(Run(run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]),
-                        config["resolved_env_id"], np.array([int(r["update"]) for r in rows]),
-                        np.array([float(r["return_mean"]) for r in rows])))
+            if not rows or int(rows[-1]["update"]) < int(config["updates"]):
+                continue
+            runs.append(Run(run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]),
+                            config["resolved_env_id"], np.array([int(r["update"]) for r in rows]),
+                            np.array([float(r["return_mean"]) for r in rows])))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ConfigError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
     return runs
 
 

@@ -44,27 +44,28 @@ def batch_info_path(out: Path, batch: str) -> Path:
     return out / "batches" / f"{batch}.json"
 
 
-def write_batch_info(out: Path, batch: str, dataset: str) -> None:
-    """Store a batch's attributes (env, agent, final-policy statistics, evaluation curve) as
-    ``batches/<batch>.json``: the report reads them without opening the batch itself."""
+def batch_info(batch: str, dataset: str) -> dict:
+    """A batch's attributes (env, agent, final-policy statistics, evaluation curve), stored as
+    ``batches/<batch>.json`` so that the report reads them without opening the batch itself."""
     b = load_batch(dataset)
-    info = {"batch": batch, "dataset": dataset, "transitions": len(b), **b.attrs}
-    write_json(batch_info_path(out, batch), json.loads(json.dumps(info, default=json_default)))
+    return json.loads(json.dumps({"batch": batch, "dataset": dataset, "transitions": len(b), **b.attrs},
+                                 default=json_default))
 
 
-def _check_spec(sweep: Sweep, out: Path) -> None:
-    """Write ``sweep.json``, or check that the directory holds this same sweep."""
+def _new_spec(sweep: Sweep, out: Path) -> dict | None:
+    """The specification to store as ``sweep.json``, or None when ``out`` already holds this same
+    sweep; raises ConfigError when it holds another one."""
     path = out / "sweep.json"
     spec = json.loads(json.dumps(sweep.spec, default=json_default))
-    if path.exists():
-        try:
-            stored = json.loads(path.read_text())
-        except (OSError, ValueError) as e:
-            raise ConfigError(f"{path}: unreadable ({e})") from None
-        if stored != spec:
-            raise ConfigError(f"{out}: holds a different sweep (sweep.json differs); choose another --out")
-    else:
-        write_json(path, spec)
+    if not path.exists():
+        return spec
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: unreadable ({e})") from None
+    if stored != spec:
+        raise ConfigError(f"{out}: holds a different sweep (sweep.json differs); choose another --out")
+    return None
 
 
 class _Inline:
@@ -153,13 +154,17 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
     if workers < 1:
         raise ConfigError("--workers must be positive")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _check_spec(sweep, out)
+    spec = _new_spec(sweep, out)
     collected = {c.batch: c for c in sweep.collect}
-    for name, dataset in sweep.batch_sources.items():
-        exists = name not in collected or collected[name].path.exists()
-        if exists and not batch_info_path(out, name).exists():
-            write_batch_info(out, name, dataset)
+    # Read every existing batch before writing anything: a missing or malformed one leaves no
+    # sweep directory behind.
+    infos = {name: batch_info(name, dataset) for name, dataset in sweep.batch_sources.items()
+             if (name not in collected or collected[name].path.exists())
+             and not batch_info_path(out, name).exists()}
+    if spec is not None:
+        write_json(out / "sweep.json", spec)
+    for name, info in infos.items():
+        write_json(batch_info_path(out, name), info)
 
     todo_collect = [c for c in sweep.collect if not c.path.exists()]
     todo_train = [t for t in sweep.train if not (t.out / "policy.safetensors").exists()]
@@ -191,7 +196,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
                 failed.append((cell.label, summary))
             if isinstance(cell, CollectCell):
                 if ok:
-                    write_batch_info(out, cell.batch, str(cell.path))
+                    write_json(batch_info_path(out, cell.batch), batch_info(cell.batch, str(cell.path)))
                     ready += [t for t in waiting if t.needs == cell.batch]
                     ready.sort(key=_cost, reverse=True)
                 else:
