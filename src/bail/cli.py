@@ -99,7 +99,7 @@ def cmd_envelope(args) -> None:
     batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
     G = batch_returns(batch, SelectionConfig(augment=args.augment))
     env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip)
-    V = env.values(batch.observations)
+    V = env.fitted_values
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
     print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
     print(f"fraction of points above the envelope (G > V): {np.mean(G > V):.4f} "

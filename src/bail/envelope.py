@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -13,10 +14,12 @@ import optax
 from tqdm import tqdm
 
 from bail.errors import ConfigError
-from bail.nets import Params, init_mlp, mlp, mlp_numpy, obs_stats, to_numpy
+from bail.memory import aligned_empty, release_freed_memory, to_device
+from bail.nets import Params, device_states, init_mlp, mlp, mlp_numpy, to_numpy
 
 
 VAL_CHUNK = 8192  # rows per validation-loss chunk
+VALUE_CHUNK = 8192  # rows per chunk of Envelope.values
 
 
 @dataclass(frozen=True)
@@ -46,12 +49,15 @@ class Envelope:
     config: EnvelopeConfig
     history: list[dict[str, float]]  # per epoch: train and validation loss, wall seconds
     best_epoch: int
+    fitted_values: np.ndarray | None = field(default=None, repr=False)  # V(s) of the fit's observations
 
     def values(self, observations: np.ndarray) -> np.ndarray:
-        """Unclipped V(s) as float64, evaluated in chunks to bound memory."""
-        out = [mlp_numpy(self.layers, (observations[i:i + 65536] - self.obs_mean) / self.obs_std)[:, 0]
-               for i in range(0, len(observations), 65536)]
-        return np.concatenate(out).astype(np.float64) if out else np.zeros(0)
+        """Unclipped V(s) as float64, evaluated in chunks of VALUE_CHUNK rows to bound memory."""
+        out = np.empty(len(observations), np.float64)
+        for i in range(0, len(observations), VALUE_CHUNK):
+            chunk = (observations[i:i + VALUE_CHUNK] - self.obs_mean) / self.obs_std
+            out[i:i + VALUE_CHUNK] = mlp_numpy(self.layers, chunk)[:, 0]
+        return out
 
     def clipped(self, values: np.ndarray) -> np.ndarray:
         """min(V, C) of already computed values (V itself when clipping is off)."""
@@ -93,8 +99,7 @@ def clip_value(values: np.ndarray, returns: np.ndarray, window: int) -> float:
     """
     v = np.asarray(values, np.float64)
     order = np.argsort(v, kind="stable")
-    v_sorted = v[order]
-    below = v_sorted > np.asarray(returns, np.float64)[order]
+    below = (v > np.asarray(returns, np.float64))[order]  # V > G, in the order of V
     m = len(v)
     lowest = m  # sorted position of the lowest point of the qualifying windows
     for top in range(m, 0, -window):
@@ -102,18 +107,18 @@ def clip_value(values: np.ndarray, returns: np.ndarray, window: int) -> float:
         if not below[bottom:top].all():
             break
         lowest = bottom
-    return float(v_sorted[min(lowest, m - 1)])
+    return float(v[order[min(lowest, m - 1)]])
 
 
 def _split(returns: np.ndarray, holdout: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Random train / validation indices; the highest-return sample is always in training."""
-    perm = rng.permutation(len(returns))
+    """Random train / validation indices (int32); the highest-return sample is always in training."""
+    perm = rng.permutation(len(returns)).astype(np.int32)
     n_val = int(holdout * len(returns))
-    val, train = perm[:n_val], perm[n_val:]
+    val, train = perm[:n_val].copy(), perm[n_val:]
     best = int(np.argmax(returns))
     if best in val:
-        val = np.where(val == best, train[0], val)
-        train = np.where(train == train[0], best, train)
+        val[val == best] = train[0]
+        train[0] = best
     return train, val
 
 
@@ -131,14 +136,46 @@ def permutation(key: jax.Array, n: int) -> np.ndarray:
     return x
 
 
+# Module-level jitted steps with the config static: repeated fits of same-shaped data reuse the
+# compiled programs. The data are arguments, not closed-over constants, which XLA would copy.
+@partial(jax.jit, static_argnames="cfg")
+def _epoch(params: Params, opt_state, batches: jax.Array, x: jax.Array, g: jax.Array,
+           cfg: EnvelopeConfig):
+    """One pass over the minibatches (rows of ``batches``, indices into x and g) as a lax.scan;
+    returns the new parameters and optimiser state and the mean train loss."""
+    opt = envelope_optimizer(cfg)
+
+    def step(carry, idx):
+        params, opt_state = carry
+        loss, grads = jax.value_and_grad(envelope_loss)(params, x[idx], g[idx], cfg.K)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), loss
+
+    (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), batches)
+    return params, opt_state, losses.mean()
+
+
+@partial(jax.jit, static_argnames="K")
+def _val_loss(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, weights: jax.Array,
+              K: float) -> jax.Array:
+    """The loss of eq. (3) over the hold-out rows ``chunks`` (padding weighted 0), chunk by chunk."""
+    def chunk(total, xs):
+        idx, w = xs
+        v = mlp(params, x[idx])[:, 0]
+        return total + jnp.sum(w * (v - g[idx]) ** 2 * jnp.where(v >= g[idx], 1.0, K)), None
+
+    total, _ = jax.lax.scan(chunk, jnp.float32(0.0), (chunks, weights))
+    return total / weights.sum()
+
+
 def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, progress: bool = False,
                  config: EnvelopeConfig | None = None, **overrides) -> Envelope:
     """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.2).
 
     Returns the Envelope with the parameters of the epoch with the lowest validation loss (a
-    restored copy, not the last epoch's), and the clipping value C of appendix B.3 computed on
-    all points when ``clip`` is on. ``overrides`` replace fields of ``config`` (default
-    EnvelopeConfig()).
+    restored copy, not the last epoch's), its values on ``observations`` (``fitted_values``) and
+    the clipping value C of appendix B.3 computed on all points when ``clip`` is on.
+    ``overrides`` replace fields of ``config`` (default EnvelopeConfig()).
     """
     try:
         cfg = replace(config or EnvelopeConfig(), **overrides)
@@ -148,63 +185,36 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     G = np.asarray(returns, np.float64)
     if len(obs) != len(G) or len(G) < 2:
         raise ConfigError(f"need at least 2 observations and one return per observation, got {len(obs)} and {len(G)}")
-    mean, std = obs_stats(obs, cfg.normalize_states)
-    # One device copy of the data; minibatches and validation chunks are gathered from it by index.
-    x = jnp.asarray((obs - mean) / std if cfg.normalize_states else obs)
-    g = jnp.asarray(G, jnp.float32)
+    # One device array of the data (on CPU the batch's own memory, unless standardised);
+    # minibatches and validation chunks are gathered from it by index.
+    x, mean, std = device_states(obs, cfg.normalize_states)
+    g = to_device(G, np.float32)
     rng = np.random.default_rng(seed)
     train_idx, val_idx = _split(G, cfg.holdout, rng)
     if len(val_idx) == 0:
         val_idx = train_idx  # too few points to hold any out: validate on the training set
-    train_dev = jnp.asarray(train_idx, jnp.int32)
     bs = min(cfg.batch_size, len(train_idx))
     n_batches = len(train_idx) // bs
     # Validation in fixed chunks (padding weighted 0) bounds the activations' memory.
     n_chunks = math.ceil(len(val_idx) / VAL_CHUNK)
     pad = n_chunks * VAL_CHUNK - len(val_idx)
-    val_chunks = jnp.asarray(np.r_[val_idx, np.zeros(pad, int)].reshape(n_chunks, -1), jnp.int32)
-    val_weights = jnp.asarray(np.r_[np.ones(len(val_idx)), np.zeros(pad)].reshape(n_chunks, -1), jnp.float32)
+    val_data = (x, g, to_device(np.r_[val_idx, np.zeros(pad, np.int32)].reshape(n_chunks, -1), np.int32),
+                to_device(np.r_[np.ones(len(val_idx)), np.zeros(pad)].reshape(n_chunks, -1), np.float32))
 
     key = jax.random.PRNGKey(seed)
     key, init_key = jax.random.split(key)
     params = init_envelope(init_key, obs.shape[1], cfg)
-    opt = envelope_optimizer(cfg)
-    opt_state = opt.init(params)
+    opt_state = envelope_optimizer(cfg).init(params)
 
-    # The data are arguments, not closed-over constants: XLA would copy constants into the program.
-    @jax.jit
-    def epoch(params, opt_state, perm, x, g, train_dev):
-        """One pass over the minibatches ``train_dev[perm]`` as a lax.scan; returns the mean train loss."""
-        def step(carry, batch_idx):
-            params, opt_state = carry
-            idx = train_dev[batch_idx]
-            loss, grads = jax.value_and_grad(envelope_loss)(params, x[idx], g[idx], cfg.K)
-            updates, opt_state = opt.update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), loss
-
-        (params, opt_state), losses = jax.lax.scan(step, (params, opt_state), perm)
-        return params, opt_state, losses.mean()
-
-    @jax.jit
-    def val_loss(params, x, g, val_chunks, val_weights):
-        """The loss of eq. (3) over the hold-out set, summed chunk by chunk."""
-        def chunk(total, xs):
-            idx, w = xs
-            v = mlp(params, x[idx])[:, 0]
-            return total + jnp.sum(w * (v - g[idx]) ** 2 * jnp.where(v >= g[idx], 1.0, cfg.K)), None
-        total, _ = jax.lax.scan(chunk, jnp.float32(0.0), (val_chunks, val_weights))
-        return total / len(val_idx)
-
-    val_data = (x, g, val_chunks, val_weights)
-
-    best_params, best_loss, best_epoch, history = params, float(val_loss(params, *val_data)), 0, []
+    best_params, best_loss, best_epoch, history = params, float(_val_loss(params, *val_data, cfg.K)), 0, []
     bar = tqdm(range(1, cfg.max_epochs + 1), desc="envelope", disable=not progress, leave=False)
     for ep in bar:
         tic = time.perf_counter()
         key, k = jax.random.split(key)
-        perm = permutation(k, len(train_idx))[: n_batches * bs].reshape(n_batches, bs)
-        params, opt_state, train_loss = epoch(params, opt_state, perm, x, g, train_dev)
-        vl = float(val_loss(params, *val_data))
+        batches = aligned_empty((n_batches, bs), np.int32)
+        np.take(train_idx, permutation(k, len(train_idx))[: n_batches * bs], out=batches.reshape(-1))
+        params, opt_state, train_loss = _epoch(params, opt_state, to_device(batches, np.int32), x, g, cfg)
+        vl = float(_val_loss(params, *val_data, cfg.K))
         history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl,
                         "seconds": time.perf_counter() - tic})
         bar.set_postfix(val_loss=f"{vl:.4g}")
@@ -215,7 +225,9 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     bar.close()
 
     envelope = Envelope(to_numpy(best_params), mean, std, None, cfg, history, best_epoch)
+    del x, g, val_data, params, opt_state, best_params
+    release_freed_memory()
+    envelope.fitted_values = envelope.values(obs)
     if cfg.clip:
-        envelope.clip = clip_value(envelope.values(obs), G, clip_window(len(G), cfg.clip_window))
+        envelope.clip = clip_value(envelope.fitted_values, G, clip_window(len(G), cfg.clip_window))
     return envelope
-

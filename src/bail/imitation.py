@@ -14,7 +14,8 @@ import numpy as np
 import optax
 
 from bail.loop import OnEval, Program, TrainState, run_program
-from bail.nets import Params, Policy, init_mlp, mlp, obs_stats, to_numpy
+from bail.memory import to_device
+from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
 
 
 @dataclass(frozen=True)
@@ -39,10 +40,9 @@ def bc_program(observations: np.ndarray, actions: np.ndarray, act_low: np.ndarra
     its loss is the mean BC loss; ``export`` gives the :class:`bail.nets.Policy`. ``init`` and
     ``run`` can be ``vmap``ped over seeds.
     """
-    obs = np.asarray(observations, np.float32)
-    mean, std = obs_stats(obs, config.normalize_states)
+    x, mean, std = device_states(observations, config.normalize_states)
+    y = to_device(actions, np.float32)
     low, high = np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
-    x, y = jnp.asarray((obs - mean) / std), jnp.asarray(actions, jnp.float32)
     centre, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
     opt = optax.adam(config.lr)
 

@@ -19,6 +19,7 @@ from safetensors.numpy import load_file, save_file
 
 from bail.errors import CheckpointError
 from bail.files import atomic_write
+from bail.memory import aligned_empty, to_device
 
 Params = list[dict[str, jax.Array]]
 
@@ -63,6 +64,23 @@ def obs_stats(observations: np.ndarray, standardise: bool) -> tuple[np.ndarray, 
         return observations.mean(0), observations.std(0) + 1e-3
     dim = observations.shape[1]
     return np.zeros(dim, np.float32), np.ones(dim, np.float32)
+
+
+def device_states(observations: np.ndarray, standardise: bool) -> tuple[jax.Array, np.ndarray, np.ndarray]:
+    """The observations as a float32 device array, standardised when asked, and the (mean, std)
+    of ``obs_stats`` that were applied.
+
+    Unstandardised aligned observations are not copied on CPU (``bail.memory.to_device``), and
+    standardised ones are written once, into an aligned buffer that the device array then uses.
+    """
+    obs = np.asarray(observations, np.float32)
+    mean, std = obs_stats(obs, standardise)
+    if not standardise:
+        return to_device(obs, np.float32), mean, std
+    x = aligned_empty(obs.shape, np.float32)
+    np.subtract(obs, mean, out=x)
+    np.divide(x, std, out=x)
+    return to_device(x, np.float32), mean, std
 
 
 def to_numpy(params: Params) -> list[dict[str, np.ndarray]]:

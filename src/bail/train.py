@@ -41,6 +41,7 @@ from bail.evaluate import evaluate
 from bail.files import write_json, write_text
 from bail.imitation import BCConfig, bc_program
 from bail.loop import Program, TrainState, run_program
+from bail.memory import aligned_rows
 from bail.nets import Policy, load_tensors, save_tensors
 from bail.plots import plot_envelope
 
@@ -241,5 +242,6 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
                                    config.selection.fraction, config.progressive,
                                    config.selection.envelope, config.bc), len(batch), None
     sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
-    program = bc_program(batch.observations[sel.mask], batch.actions[sel.mask], low, high, config.bc)
+    program = bc_program(aligned_rows(batch.observations, sel.mask), aligned_rows(batch.actions, sel.mask),
+                         low, high, config.bc)
     return program, int(sel.mask.sum()), sel if sel.envelope is not None else None

@@ -13,6 +13,7 @@ import numpy as np
 
 from bail.data import Batch
 from bail.envelope import Envelope, EnvelopeConfig, fit_envelope
+from bail.memory import release_freed_memory
 from bail.returns import mc_returns
 from bail.selection import select
 
@@ -55,11 +56,12 @@ def select_pairs(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConfig
     """Steps 1–3 of Algorithm 1 for ``algo`` in SELECTION_OF; returns the selection mask."""
     rule = SELECTION_OF[algo]
     G = batch_returns(batch, cfg)
+    release_freed_memory()  # the returns' temporaries, before the envelope fit's peak
     if rule not in ("border", "td"):
         return Selection(select(rule, returns=G, fraction=cfg.fraction), G, None, None)
     # Step 2: the upper envelope of eq. (3), fitted with early stopping, clipped by appendix B.3.
     envelope = fit_envelope(batch.observations, G, seed=seed, progress=progress, config=cfg.envelope)
-    V = envelope.values(batch.observations)
+    V = envelope.fitted_values
     V_clipped = envelope.clipped(V)
     # Step 3: keep the pairs near the envelope, eq. (4) or (5).
     if rule == "border":
@@ -68,4 +70,5 @@ def select_pairs(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConfig
         mask = select("td", values=V_clipped, rewards=batch.rewards,
                       next_values=envelope.clipped_values(batch.next_observations),
                       terminals=batch.terminals, gamma=cfg.gamma, x=cfg.td_x)
+    release_freed_memory()  # the selection's temporaries, before the imitation step
     return Selection(mask, G, envelope, V)

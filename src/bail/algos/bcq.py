@@ -30,6 +30,7 @@ import optax
 from bail.agents.ddpg import soft_update
 from bail.errors import CheckpointError
 from bail.loop import Program
+from bail.memory import to_device
 from bail.nets import (
     Params,
     flatten_params,
@@ -164,9 +165,8 @@ def bcq_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarr
     true terminations only (timeouts bootstrap). ``export`` gives a :class:`BCQPolicy` whose latent
     generator is seeded with ``seed``, so every exported policy acts the same on the same calls.
     """
-    data = (jnp.asarray(observations, jnp.float32), jnp.asarray(actions, jnp.float32),
-            jnp.asarray(rewards, jnp.float32).reshape(-1), jnp.asarray(next_observations, jnp.float32),
-            jnp.asarray(terminals, jnp.float32).reshape(-1))
+    data = tuple(to_device(a, np.float32) for a in (observations, actions, np.ravel(rewards),
+                                                    next_observations, np.ravel(terminals)))
     obs_dim, act_dim = data[0].shape[1], data[1].shape[1]
     latent = config.latent_dim or 2 * act_dim
     low, high = np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)

@@ -37,7 +37,8 @@ from bail.envelope import (
 from bail.errors import ConfigError
 from bail.imitation import BCConfig
 from bail.loop import Program
-from bail.nets import Params, Policy, init_mlp, mlp, obs_stats, to_numpy
+from bail.memory import to_device
+from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
 
 
 @dataclass(frozen=True)
@@ -117,14 +118,12 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
     if not len(obs) == len(actions) == len(returns) or len(obs) == 0:
         raise ConfigError(f"need as many actions and returns as observations (at least one), got "
                           f"{len(obs)}, {len(actions)}, {len(returns)}")
-    pol_mean, pol_std = obs_stats(obs, bc.normalize_states)
-    x_pol = jnp.asarray((obs - pol_mean) / pol_std)
+    x_pol, pol_mean, pol_std = device_states(obs, bc.normalize_states)
     if envelope.normalize_states == bc.normalize_states:
         x_env = x_pol  # the same device buffer, passed twice
     else:
-        env_mean, env_std = obs_stats(obs, envelope.normalize_states)
-        x_env = jnp.asarray((obs - env_mean) / env_std)
-    y, g = jnp.asarray(actions, jnp.float32), jnp.asarray(returns, jnp.float32)
+        x_env = device_states(obs, envelope.normalize_states)[0]
+    y, g = to_device(actions, np.float32), to_device(returns, np.float32)
     low, high = np.asarray(act_low, np.float32), np.asarray(act_high, np.float32)
     centre, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
     env_opt, pol_opt = envelope_optimizer(envelope), optax.adam(bc.lr)

@@ -20,6 +20,7 @@ from bail.data.batch import KEYS, Batch
 from bail.data.validate import validate_batch
 from bail.errors import ConfigError, DatasetError
 from bail.files import atomic_write, json_default, one_line
+from bail.memory import aligned_empty
 
 MINARI_PREFIX = "minari:"
 HDF5_SUFFIXES = (".h5", ".hdf5")
@@ -124,11 +125,21 @@ def _read_hdf5(path: Path) -> dict[str, Any]:
                     raise DatasetError(f"{path}: {key!r} is an HDF5 group, not an array")
             check_fits_in_memory(path, sum(node.size * node.dtype.itemsize for node in nodes.values()))
             for key, node in nodes.items():
-                raw[key] = node[()]
+                raw[key] = _read_dataset(node)
             raw["attrs"] = {k: _decode_attr(v) for k, v in f.attrs.items()}
     except (OSError, RuntimeError, ValueError, KeyError, TypeError) as e:
         raise DatasetError(f"{path}: not a readable HDF5 file ({one_line(e)})") from e
     return raw
+
+
+def _read_dataset(node: h5py.Dataset) -> Any:
+    """A dataset's contents; numeric arrays are read straight into an aligned buffer
+    (``bail.memory``), so that float32 data need no copy on their way to the device."""
+    if node.ndim == 0 or node.size == 0 or node.dtype.kind not in "biuf":
+        return node[()]
+    out = aligned_empty(node.shape, node.dtype)
+    node.read_direct(out)
+    return out
 
 
 def _read_npz(path: Path) -> dict[str, Any]:

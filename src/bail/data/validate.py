@@ -14,6 +14,7 @@ import numpy as np
 
 from bail.data.batch import KEYS, Batch
 from bail.errors import DatasetError
+from bail.memory import aligned, aligned_empty
 
 REQUIRED = ("observations", "actions", "rewards")
 RANKS = {"observations": 2, "actions": 2, "rewards": 1, "next_observations": 2,
@@ -46,8 +47,9 @@ def validate_batch(
     With env information, ``obs_dim`` must match the observation width and actions must lie in
     ``[act_low, act_high]`` (tolerance 1e-5); out-of-bound actions are an error unless
     ``clip_actions``, which clips them and warns. Raises ``DatasetError`` on any problem.
-    Arrays already of the right dtype are not copied, so the result may share memory with
-    the input.
+    Arrays already of the right dtype and 64-byte aligned are not copied, so the result may
+    share memory with the input; the others are copied into aligned buffers, so that the float
+    arrays can become device arrays without a copy (``bail.memory``).
     """
     where = source or "batch"
     if isinstance(batch, Batch):
@@ -75,7 +77,8 @@ def validate_batch(
     if m == 0:
         raise DatasetError(f"{where}: empty batch ('observations' has 0 rows)")
 
-    out = {k: arrays[k].astype(np.float32, copy=False) for k in arrays if k not in FLAGS}
+    # Aligned float32 arrays are used as they are, and become zero-copy device arrays (bail.memory).
+    out = {k: aligned(arrays[k], np.float32) for k in arrays if k not in FLAGS}
     for key, arr in out.items():
         bad = ~np.isfinite(arr)
         if bad.any():
@@ -87,7 +90,8 @@ def validate_batch(
 
     obs = out["observations"]
     if "next_observations" not in out:
-        out["next_observations"] = np.concatenate([obs[1:], obs[-1:]])
+        out["next_observations"] = nxt = aligned_empty(obs.shape, np.float32)
+        nxt[:-1], nxt[-1] = obs[1:], obs[-1]
         out["timeouts"][-1] |= not out["terminals"][-1]
     elif out["next_observations"].shape != obs.shape:
         raise DatasetError(f"{where}: 'next_observations' has shape "
@@ -143,4 +147,4 @@ def _check_actions(where: str, actions: np.ndarray, low: Any, high: Any, clip: b
     if not clip:
         raise DatasetError(f"{where}: {problem}; pass clip_actions to clip them")
     warnings.warn(f"{where}: {problem}; clipped", stacklevel=3)
-    return np.clip(actions, lo, hi).astype(np.float32)
+    return aligned(np.clip(actions, lo, hi), np.float32)
