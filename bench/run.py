@@ -17,6 +17,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,6 +28,8 @@ sys.path.insert(0, str(HERE))
 import numpy as np  # noqa: E402
 
 from flops import bc_update_flops, ddpg_update_flops, envelope_epoch_flops  # noqa: E402
+
+KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 
 
 def timed(fn, repeat=3):
@@ -124,31 +127,65 @@ def bench_evaluate() -> dict:
             "mean_length": float(res.lengths.mean())}
 
 
-def pipeline(m: int, updates: int) -> dict:
-    """The whole BAIL pipeline (returns, envelope, selection, BC; no evaluation) on an m-transition
-    batch built by tiling the shipped Hopper batch; also the batch's bytes and the peak RSS."""
+def write_tiled_batch(m: int, path: str) -> int:
+    """Write an m-transition batch, the shipped Hopper batch tiled, to ``path`` (uncompressed
+    HDF5); returns the bytes of its arrays."""
+    from bail.data import Batch
+    from bail.data.io import save_batch
+    from bail.train import prepare_batch
+    small = prepare_batch(None, None)[0]
+    b = Batch(*(np.resize(getattr(small, k), (m, *getattr(small, k).shape[1:])) for k in KEYS), small.attrs)
+    b.timeouts[-1] = True
+    save_batch(b, path, compression=None)
+    return sum(getattr(b, k).nbytes for k in KEYS)
+
+
+def pipeline(path: str, updates: int) -> dict:
+    """The whole BAIL pipeline as `bail train` runs it (load the batch file, returns, envelope,
+    selection, BC; no evaluation); also the batch's bytes and the process's peak RSS."""
     import resource
     from bail.algos.bail import select_pairs
-    from bail.data import Batch
+    from bail.data.io import load_batch
     from bail.imitation import train_bc
-    from bail.train import prepare_batch
-    small, _, lo, hi = prepare_batch(None, None)
-    reps = -(-m // len(small))
-    tile = lambda a: np.concatenate([a] * reps)[:m]
-    b = Batch(*(tile(getattr(small, k)) for k in ("observations", "actions", "rewards", "next_observations",
-                                                     "terminals", "timeouts")), small.attrs)
-    b.timeouts[-1] = True
-    del small
-    nbytes = sum(getattr(b, k).nbytes for k in ("observations", "actions", "rewards", "next_observations",
-                                                  "terminals", "timeouts"))
+    from bail.memory import aligned_rows
     t0 = time.perf_counter()
-    sel = select_pairs(b, "bail")
+    b = load_batch(path)
     t1 = time.perf_counter()
-    train_bc(b.observations[sel.mask], b.actions[sel.mask], lo, hi, updates=updates, eval_every=updates)
+    sel = select_pairs(b, "bail")
     t2 = time.perf_counter()
+    lo, hi = -np.ones(b.actions.shape[1], np.float32), np.ones(b.actions.shape[1], np.float32)
+    train_bc(aligned_rows(b.observations, sel.mask), aligned_rows(b.actions, sel.mask), lo, hi,
+             updates=updates, eval_every=updates)
+    t3 = time.perf_counter()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    return {"m": m, "updates": updates, "selection_s": t1 - t0, "bc_s": t2 - t1, "total_s": t2 - t0,
-            "epochs": len(sel.envelope.history), "batch_bytes": nbytes, "peak_rss_bytes": rss}
+    return {"m": len(b), "updates": updates, "load_s": t1 - t0, "selection_s": t2 - t1, "bc_s": t3 - t2,
+            "total_s": t3 - t1, "epochs": len(sel.envelope.history),
+            "batch_bytes": sum(getattr(b, k).nbytes for k in KEYS), "peak_rss_bytes": rss}
+
+
+def pipeline_on_tiled(m: int, updates: int) -> dict:
+    """``pipeline`` on an m-transition tiled batch, written and run in fresh interpreters so that
+    the peak RSS is the pipeline's own."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / f"hopper_{m}.h5")
+        in_subprocess(f"write_tiled_batch({m}, {path!r})")
+        return in_subprocess(f"pipeline({path!r}, {updates})")
+
+
+def refit_seconds() -> dict:
+    """Wall time of two identical 4-epoch envelope fits on the shipped batch: the first compiles
+    the epoch, the second reuses it."""
+    from bail.algos.bail import SelectionConfig, batch_returns
+    from bail.envelope import fit_envelope
+    from bail.train import prepare_batch
+    b = prepare_batch(None, None)[0]
+    G = batch_returns(b, SelectionConfig())
+    out = []
+    for _ in range(2):
+        t = time.perf_counter()
+        fit_envelope(b.observations, G, max_epochs=4, patience=99)
+        out.append(time.perf_counter() - t)
+    return {"first_s": out[0], "second_s": out[1]}
 
 
 def in_subprocess(expr: str) -> dict:
@@ -179,11 +216,13 @@ def main() -> None:
                  "ddpg_update_s": bench_ddpg(), "collect_steps_per_s": bench_collect(),
                  "evaluate": bench_evaluate()}
     r["ours"]["bc_updates_per_s"] = 1 / r["ours"]["bc_update_s"]
-    r["pipeline_1M"] = in_subprocess(f"pipeline(1_000_000, {args.pipeline_updates})")
+    r["ours"]["envelope_refit"] = refit_seconds()
+    r["pipeline_1M"] = pipeline_on_tiled(1_000_000, args.pipeline_updates)
     r["scaling"] = {"envelope_epoch_s": {m: in_subprocess(f"bench_envelope_epoch({m})") for m in (100_000, 4_000_000)}
                     | {1_000_000: r["ours"]["envelope_epoch_1M_s"]},
                     "bc_5_seeds_vmap_s_per_update": bench_bc(seeds=5),
-                    "pipeline_4M_memory": in_subprocess("pipeline(4_000_000, 1000)")}
+                    "pipeline_4M_memory": pipeline_on_tiled(4_000_000, 1000),
+                    "pipeline_20k_memory": pipeline_on_tiled(20_000, 1000)}
     if not args.skip_torch:
         out = subprocess.run([args.torch_python, str(HERE / "torch_reference.py")], capture_output=True, text=True)
         r["torch"] = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"error": out.stderr[-500:]}
@@ -218,15 +257,23 @@ def report(r: dict) -> None:
               f"({r['d3rlpy']['bc_update_s'] / o['bc_update_s']:.1f}× ours)")
     print(f"\nBC updates/s: {o['bc_updates_per_s']:.0f}; 5 vmapped seeds: "
           f"{s['bc_5_seeds_vmap_s_per_update'] / o['bc_update_s']:.2f}× the time of one seed")
-    print(f"BAIL pipeline on 1 M transitions: {p1['total_s']:.1f} s (selection {p1['selection_s']:.1f} s, "
+    print(f"BAIL pipeline on 1 M transitions: {p1['total_s']:.1f} s after a {p1['load_s']:.1f} s load "
+          f"(selection {p1['selection_s']:.1f} s, "
           f"{p1['epochs']} envelope epochs; {p1['updates']} BC updates {p1['bc_s']:.1f} s), peak RSS "
           f"{p1['peak_rss_bytes'] / 2**20:.0f} MiB")
     print(f"collection: {o['collect_steps_per_s']:.0f} env-steps/s with DDPG updates; evaluation: "
           f"{o['evaluate']['episodes_per_s']:.2f} episodes/s ({o['evaluate']['steps_per_s']:.0f} steps/s)")
     print("envelope epoch vs dataset size: " + ", ".join(
         f"{int(m) / 1e6:g} M: {v:.2f} s" for m, v in sorted(s["envelope_epoch_s"].items(), key=lambda kv: int(kv[0]))))
+    fixed = s["pipeline_20k_memory"]["peak_rss_bytes"]
     print(f"4 M-transition pipeline: peak RSS {p4['peak_rss_bytes'] / 2**20:.0f} MiB for a batch of "
-          f"{p4['batch_bytes'] / 2**20:.0f} MiB ({p4['peak_rss_bytes'] / p4['batch_bytes']:.2f}×)")
+          f"{p4['batch_bytes'] / 2**20:.0f} MiB ({p4['peak_rss_bytes'] / p4['batch_bytes']:.2f}×); the same "
+          f"pipeline on 20 k transitions peaks at {fixed / 2**20:.0f} MiB (runtime and compiled programs), "
+          f"so the data add {(p4['peak_rss_bytes'] - fixed) / 2**20:.0f} MiB "
+          f"({(p4['peak_rss_bytes'] - fixed) / p4['batch_bytes']:.2f}× the batch)")
+    rf = o["envelope_refit"]
+    print(f"envelope fit (4 epochs, shipped batch): first call {rf['first_s']:.2f} s, second {rf['second_s']:.2f} s "
+          "(compiled epoch reused)")
 
 
 if __name__ == "__main__":

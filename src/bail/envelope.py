@@ -215,6 +215,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
         np.take(train_idx, permutation(k, len(train_idx))[: n_batches * bs], out=batches.reshape(-1))
         params, opt_state, train_loss = _epoch(params, opt_state, to_device(batches, np.int32), x, g, cfg)
         vl = float(_val_loss(params, *val_data, cfg.K))
+        del batches
+        release_freed_memory()  # the shuffle's temporaries
         history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl,
                         "seconds": time.perf_counter() - tic})
         bar.set_postfix(val_loss=f"{vl:.4g}")
@@ -225,9 +227,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     bar.close()
 
     envelope = Envelope(to_numpy(best_params), mean, std, None, cfg, history, best_epoch)
-    del x, g, val_data, params, opt_state, best_params
-    release_freed_memory()
     envelope.fitted_values = envelope.values(obs)
     if cfg.clip:
         envelope.clip = clip_value(envelope.fitted_values, G, clip_window(len(G), cfg.clip_window))
+    release_freed_memory()  # the fit's device buffers and the clipping pass's sort
     return envelope

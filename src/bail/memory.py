@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import gc
 from functools import cache
 
 import jax
@@ -74,11 +73,11 @@ def release_freed_memory() -> None:
     """Return freed heap memory to the operating system.
 
     Arrays of up to 32 MiB can come from glibc's heap and thread arenas rather than their own
-    mappings; when they are freed, glibc keeps the pages. After a stage that made many such
-    temporaries (returns, the envelope fit) this hands them back, so that the next stage's peak
-    does not sit on top of them. A no-op where glibc is not the C library.
+    mappings; when they are freed, glibc keeps the pages, and the next stage's (or epoch's)
+    temporaries, of other sizes, land beside them rather than in them. Called after each stage
+    and envelope epoch that made such temporaries; it takes microseconds. A no-op where glibc
+    is not the C library.
     """
-    gc.collect()
     trim = _malloc_trim()
     if trim is not None:
         trim(0)
