@@ -143,7 +143,6 @@ def write_tiled_batch(m: int, path: str) -> int:
 def pipeline(path: str, updates: int) -> dict:
     """The whole BAIL pipeline as `bail train` runs it (load the batch file, returns, envelope,
     selection, BC; no evaluation); also the batch's bytes and the process's peak RSS."""
-    import resource
     from bail.algos.bail import select_pairs
     from bail.data.io import load_batch
     from bail.imitation import train_bc
@@ -157,10 +156,16 @@ def pipeline(path: str, updates: int) -> dict:
     train_bc(aligned_rows(b.observations, sel.mask), aligned_rows(b.actions, sel.mask), lo, hi,
              updates=updates, eval_every=updates)
     t3 = time.perf_counter()
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return {"m": len(b), "updates": updates, "load_s": t1 - t0, "selection_s": t2 - t1, "bc_s": t3 - t2,
             "total_s": t3 - t1, "epochs": len(sel.envelope.history),
-            "batch_bytes": sum(getattr(b, k).nbytes for k in KEYS), "peak_rss_bytes": rss}
+            "batch_bytes": sum(getattr(b, k).nbytes for k in KEYS), "peak_rss_bytes": peak_rss()}
+
+
+def peak_rss() -> int:
+    """This process's peak RSS in bytes (``VmHWM``). Not ``getrusage``'s ``ru_maxrss``, which
+    Linux carries over from the parent process across fork and exec."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
 
 
 def pipeline_on_tiled(m: int, updates: int) -> dict:
