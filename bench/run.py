@@ -146,19 +146,22 @@ def pipeline(path: str, updates: int) -> dict:
     from bail.algos.bail import select_pairs
     from bail.data.io import load_batch
     from bail.imitation import train_bc
-    from bail.memory import aligned_rows
+    from bail.memory import aligned_rows, release_freed_memory
     t0 = time.perf_counter()
     b = load_batch(path)
+    m, nbytes = len(b), sum(getattr(b, k).nbytes for k in KEYS)
     t1 = time.perf_counter()
     sel = select_pairs(b, "bail")
+    epochs = len(sel.envelope.history)
+    obs, act = aligned_rows(b.observations, sel.mask), aligned_rows(b.actions, sel.mask)
+    del b, sel  # as `bail train` does: training needs only the selected rows
+    release_freed_memory()
     t2 = time.perf_counter()
-    lo, hi = -np.ones(b.actions.shape[1], np.float32), np.ones(b.actions.shape[1], np.float32)
-    train_bc(aligned_rows(b.observations, sel.mask), aligned_rows(b.actions, sel.mask), lo, hi,
-             updates=updates, eval_every=updates)
+    ones = np.ones(act.shape[1], np.float32)
+    train_bc(obs, act, -ones, ones, updates=updates, eval_every=updates)
     t3 = time.perf_counter()
-    return {"m": len(b), "updates": updates, "load_s": t1 - t0, "selection_s": t2 - t1, "bc_s": t3 - t2,
-            "total_s": t3 - t1, "epochs": len(sel.envelope.history),
-            "batch_bytes": sum(getattr(b, k).nbytes for k in KEYS), "peak_rss_bytes": peak_rss()}
+    return {"m": m, "updates": updates, "load_s": t1 - t0, "selection_s": t2 - t1, "bc_s": t3 - t2,
+            "total_s": t3 - t1, "epochs": epochs, "batch_bytes": nbytes, "peak_rss_bytes": peak_rss()}
 
 
 def peak_rss() -> int:

@@ -12,11 +12,12 @@ from bail.errors import ConfigError
 METHODS = ("border", "td", "highest", "recent", "all")
 
 
-def _top_k(score: np.ndarray, fraction: float) -> np.ndarray:
-    """Mask of exactly ⌈fraction·m⌉ points with the highest score (stable order among ties)."""
+def _top_k(score: np.ndarray, fraction: float, overwrite: bool = False) -> np.ndarray:
+    """Mask of exactly ⌈fraction·m⌉ points with the highest score (stable order among ties).
+    With ``overwrite`` the score array is negated in place rather than copied."""
     k = math.ceil(fraction * len(score))
     mask = np.zeros(len(score), bool)
-    mask[np.argsort(-score, kind="stable")[:k]] = True
+    mask[np.argsort(np.negative(score, out=score if overwrite else None), kind="stable")[:k]] = True
     return mask
 
 
@@ -42,8 +43,11 @@ def select(method: str, returns=None, values=None, fraction: float = 0.25, rewar
         if V.min() <= 0:
             shift = 1.0 - V.min()
             warnings.warn(f"some V(s) <= 0: shifting G and V by {shift:.4g} before taking G/V")
-            G, V = G + shift, V + shift
-        return _top_k(G / V, fraction)
+            ratio = G + shift
+            ratio /= V + shift
+        else:
+            ratio = G / V
+        return _top_k(ratio, fraction, overwrite=True)
     if method == "td":
         target = (np.asarray(rewards, np.float64)
                   + gamma * np.asarray(next_values, np.float64) * (1.0 - np.asarray(terminals, np.float64)))

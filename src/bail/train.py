@@ -41,7 +41,7 @@ from bail.evaluate import evaluate
 from bail.files import write_json, write_text
 from bail.imitation import BCConfig, bc_program
 from bail.loop import Program, TrainState, run_program
-from bail.memory import aligned_rows
+from bail.memory import aligned_rows, release_freed_memory
 from bail.nets import Policy, load_tensors, save_tensors
 from bail.plots import plot_envelope
 
@@ -177,19 +177,18 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
     start = time.perf_counter()
     program, selected, envelope = _program(config, batch, low, high, progress)
-    digest = hashlib.sha256(b"".join(np.asarray(d).tobytes() for d in program.data)).hexdigest()
+    digest = _data_digest(program.data)
     if not resume:  # written once the inputs have proved usable, before any result
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
                                          "resolved_dataset": config.dataset or str(shipped_batch_path()),
                                          "bail_version": bail.__version__})
     if envelope is not None:
-        sel, env = envelope, envelope.envelope
-        write_json(out / "envelope.json", {
-            "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
-            "fraction_above": float(np.mean(sel.values >= sel.returns)), "selected": selected})
-        plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png",
-                      title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
+        _write_envelope(out, envelope, selected, f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
+    # Training needs only program.data (BAIL's selected rows are copies of their own): let the
+    # batch and the selection go before the training program compiles.
+    del batch, envelope
+    release_freed_memory()
 
     metric_fields = (*EVAL_FIELDS, *program.losses, "selected")
     state, metrics, timings = None, [], []
@@ -227,6 +226,23 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, metrics, selected, policy)
+
+
+def _data_digest(data: tuple) -> str:
+    """SHA-256 of the training data's bytes, array after array, read in place (no copies)."""
+    h = hashlib.sha256()
+    for d in data:
+        h.update(np.ascontiguousarray(d))
+    return h.hexdigest()
+
+
+def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> None:
+    """``envelope.json`` (clipping value, epochs, fraction above) and the Figure-1 ``envelope.png``."""
+    env = sel.envelope
+    write_json(out / "envelope.json", {
+        "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
+        "fraction_above": float(np.mean(sel.values >= sel.returns)), "selected": selected})
+    plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 
 
 def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarray, progress: bool
