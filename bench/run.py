@@ -1,7 +1,7 @@
 """Performance benchmarks (issue 4): hardware limit, our training code, eager-PyTorch reference,
 scaling. Prints one table and writes bench/results/<date>.json.
 
-    python bench/run.py               # everything (about 15 minutes on 2 cores)
+    python bench/run.py               # everything (about 20 minutes on 2 cores)
     python bench/run.py --skip-torch  # without the PyTorch reference
 The PyTorch reference runs bench/torch_reference.py with the interpreter given by --torch-python
 (default: this one); install torch there first (`pip install torch==2.13.0`). With
