@@ -23,12 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 
-from run import KEYS, in_subprocess, peak_rss  # noqa: E402
+from run import KEYS, in_subprocess, memory_status, peak_rss  # noqa: E402
 
 
 def rss_mib() -> float:
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmRSS:"))
+    return memory_status("VmRSS") / 2**20
 
 
 class StagePeaks:
@@ -54,6 +53,8 @@ def main() -> None:
     p.add_argument("--m", type=int, default=4_000_000)
     p.add_argument("--updates", type=int, default=1000)
     args = p.parse_args()
+    if args.m < 1000 or args.updates < 1:
+        p.error("--m must be at least 1000 and --updates positive")
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "batch.h5")
         in_subprocess(f"write_tiled_batch({args.m}, {path!r})")

@@ -164,11 +164,16 @@ def pipeline(path: str, updates: int) -> dict:
             "total_s": t3 - t1, "epochs": epochs, "batch_bytes": nbytes, "peak_rss_bytes": peak_rss()}
 
 
+def memory_status(field: str) -> int:
+    """A memory field of ``/proc/self/status`` (``VmRSS``, ``VmHWM``, …) in bytes."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith(f"{field}:"))
+
+
 def peak_rss() -> int:
     """This process's peak RSS in bytes (``VmHWM``). Not ``getrusage``'s ``ru_maxrss``, which
     Linux carries over from the parent process across fork and exec."""
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
+    return memory_status("VmHWM")
 
 
 def pipeline_on_tiled(m: int, updates: int) -> dict:
