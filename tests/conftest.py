@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -29,3 +31,12 @@ def assert_collected_batch_is_well_formed(b: Batch, steps: int) -> None:
     inside = ~ends[:-1]
     np.testing.assert_array_equal(b.next_observations[:-1][inside], b.observations[1:][inside])
     assert np.all(np.abs(b.actions) <= 1)
+
+
+def closeness(g: float, v: float) -> float:
+    """The selection score written from its definition, one point at a time: 1 − (V − G)/|V|,
+    the gap below the envelope relative to |V| (eq. 4's G/V when V > 0); at V = 0 a return above,
+    on or below the envelope scores +∞, 1 or −∞."""
+    if v == 0:
+        return math.inf if g > 0 else (1.0 if g == 0 else -math.inf)
+    return 1.0 - (v - g) / abs(v)

@@ -7,17 +7,19 @@ from bail.envelope import clip_value, clip_window, envelope_loss, fit_envelope
 
 
 def brute_clip(V, G, W):
-    """Appendix B.3 read literally: walk windows of W points down from the highest V."""
+    """Appendix B.3 read literally. With the points in ascending order of V, V "begins to deviate
+    from the Monte Carlo return at s_i if V(s_j) > G_j for i <= j < i + W"; the deviation meant is
+    the one on the right of Figure 1, which runs to the highest V, and it begins where the
+    envelope last met the returns (a point with G >= V just before s_i). C = V(s_i) there;
+    with no such point nothing deviates and C = max V."""
     pts = sorted(zip(V, G), key=lambda p: p[0])
     m = len(pts)
     C = pts[-1][0]
-    top = m
-    while top > 0:
-        window = pts[max(0, top - W):top]
-        if any(v <= g for v, g in window):
-            break
-        C = window[0][0]
-        top -= W
+    for i in range(1, m):
+        begins = pts[i - 1][0] <= pts[i - 1][1] and i + W <= m and all(v > g for v, g in pts[i:i + W])
+        runs_to_the_top = all(v > g for v, g in pts[i:])
+        if begins and runs_to_the_top:
+            C = pts[i][0]
     return C
 
 
@@ -31,6 +33,24 @@ def test_clip_value_matches_brute_force(seed):
     G[above] = V[above] + rng.random(above.sum())
     W = int(rng.integers(1, 50))
     assert clip_value(V, G, W) == brute_clip(V, G, W)
+
+
+def test_clip_value_hand_computed():
+    V = np.arange(1.0, 21.0)  # 20 points, already in ascending order
+    G = V - 1
+    # the envelope never meets the returns: nothing deviates, C = max V (not min V)
+    V_lin = np.linspace(1, 100, 1000)
+    assert clip_value(V_lin, V_lin - 1, 10) == 100.0
+    # last contact at V = 6 (G = 6): the 14 points above it all lie under V, a run of >= W = 10
+    G[5] = 6.0
+    assert clip_value(V, G, 10) == 7.0
+    # shuffled input gives the same answer
+    perm = np.random.default_rng(0).permutation(20)
+    assert clip_value(V[perm], G[perm], 10) == 7.0
+    # a contact at V = 15 leaves a run of 5 < W: no deviation, C = max V
+    G[14] = 15.5
+    assert clip_value(V, G, 10) == 20.0
+    assert clip_value(V, G, 5) == 16.0
 
 
 def test_clip_window():
@@ -61,8 +81,9 @@ def test_envelope_lies_above_returns():
     assert np.mean(V >= G) >= 0.99
     # an envelope, not a constant: it follows the returns' shape
     assert np.corrcoef(V, G)[0, 1] > 0.7
-    assert env.clip is not None and env.clip == clip_value(V, G, clip_window(len(G)))
-    assert np.all(env.clipped_values(obs) <= env.clip)
+    # C is the V of the first point of the final run of points under the envelope (appendix B.3)
+    assert env.clip == brute_clip(V, G, clip_window(len(G)))
+    assert np.all(env.clipped_values(obs) == np.minimum(V, env.clip))
 
 
 def test_early_stopping_restores_best_parameters():
@@ -107,3 +128,11 @@ def test_host_permutation_is_jax_permutation_bit_for_bit(n):
     for seed in range(3):
         key = jax.random.PRNGKey(seed)
         np.testing.assert_array_equal(permutation(key, n), np.asarray(jax.random.permutation(key, n)))
+
+
+def test_envelope_stats_hand_computed():
+    from bail.envelope import envelope_stats
+    V = np.array([1.0, 2.0, -1.0, 5.0])
+    G = np.array([1.5, 1.0, -2.0, 3.0])  # one point above V; gaps -0.5, 1, 1, 2
+    assert envelope_stats(V, G, None) == {"fraction_above": 0.25, "mean_gap": 0.875, "nonpositive_values": 1}
+    assert envelope_stats(V, G, 0.0)["nonpositive_values"] == 4

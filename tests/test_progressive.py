@@ -16,23 +16,22 @@ from bail.imitation import BCConfig, train_bc
 from bail.loop import TrainState, run_program
 from bail.nets import mlp
 
+from conftest import closeness
+
 SMALL_BC = BCConfig(hidden=(64, 64))
 
 
 def brute_mask(G, V, fraction):
-    """The selection rule read literally, in float32 like the device: shift so min V = 1 when some
-    V <= 0, then keep row i when fewer than ceil(fraction * b) rows beat it (a higher ratio, or
-    the same ratio earlier in the minibatch)."""
+    """The selection rule read literally: score every row by its closeness to the envelope
+    (conftest.closeness: G/V where V > 0, the gap relative to |V| elsewhere), then keep row i when
+    fewer than ceil(fraction * b) rows beat it (a higher score, or the same score earlier)."""
     G, V = np.asarray(G, np.float32), np.asarray(V, np.float32)
     b = len(G)
-    if V.min() <= 0:
-        shift = np.float32(1) - V.min()
-        G, V = G + shift, V + shift
-    ratio = G / V
+    score = [closeness(float(g), float(v)) for g, v in zip(G, V)]
     k = math.ceil(np.float32(fraction) * np.float32(b))
     keep = []
     for i in range(b):
-        beaten_by = sum(1 for j in range(b) if ratio[j] > ratio[i] or (ratio[j] == ratio[i] and j < i))
+        beaten_by = sum(1 for j in range(b) if score[j] > score[i] or (score[j] == score[i] and j < i))
         keep.append(beaten_by < k)
     return np.array(keep)
 
@@ -47,7 +46,7 @@ def test_minibatch_selection_matches_brute_force(seed):
     else:
         G, V = rng.normal(5, 3, b), rng.normal(5, 3, b)  # some V <= 0 at most seeds
     if seed % 3 == 1:
-        V = np.abs(V) + 0.5  # all V > 0: no shift
+        V = np.abs(V) + 0.5  # all V > 0: the paper's G/V
     mask = np.asarray(minibatch_mask(jnp.asarray(G, jnp.float32), jnp.asarray(V, jnp.float32),
                                      jnp.float32(fraction)))
     np.testing.assert_array_equal(mask, brute_mask(G, V, fraction))

@@ -45,8 +45,17 @@ def test_grid_expands_batches_algos_and_seeds(tmp_path):
     assert all(t.needs == t.batch for t in sweep.train if t.batch.startswith("Hopper"))
 
 
+def test_a_variant_may_have_its_own_seeds(tmp_path):
+    s = {"seeds": [0, 1, 2], "algos": ["bail", "bcq"], "variants": {"bcq": {"algo": "bcq", "seeds": [7]}},
+         "batches": [{"env": "Hopper-v5", "dataset": "shipped", "name": "h"}]}
+    cells = [(t.variant, t.seed, t.config.algo) for t in sweep_from_spec(s, tmp_path).train]
+    assert cells == [("bail", 0, "bail"), ("bail", 1, "bail"), ("bail", 2, "bail"), ("bcq", 7, "bcq")]
+
+
 @pytest.mark.parametrize("bad, message", [
     ({"algos": ["nope"]}, "algos must list"),
+    ({"variants": {"v": {"algo": "bail", "seeds": []}}}, "seeds must be"),
+    ({"variants": {"v": {"algo": "bail", "seeds": [True]}}}, "seeds must be"),
     ({"train": {"updatez": 3}}, "unknown key"),
     ({"variants": {"v": {"algo": "bail", "clipp": 1}}}, "unknown key"),
     ({"variants": {"v": {"algo": "zzz"}}}, "algo must be one of"),
@@ -176,7 +185,7 @@ def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
     assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
 
 
-@pytest.mark.parametrize("name", ["paper", "quick", "low_noise"])
+@pytest.mark.parametrize("name", ["paper", "paper_cpu", "quick", "low_noise"])
 def test_shipped_experiment_configs_parse(name, tmp_path):
     from pathlib import Path
 

@@ -89,10 +89,8 @@ def cmd_train(args) -> None:
 
 
 def cmd_envelope(args) -> None:
-    import numpy as np
-
     from bail.algos.bail import SelectionConfig, batch_returns
-    from bail.envelope import fit_envelope
+    from bail.envelope import envelope_stats, fit_envelope
     from bail.plots import plot_envelope
     from bail.train import prepare_batch
 
@@ -102,8 +100,9 @@ def cmd_envelope(args) -> None:
     V = env.fitted_values
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
     print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
-    print(f"fraction of points above the envelope (G > V): {np.mean(G > V):.4f} "
-          f"(the envelope lies at or above {np.mean(V >= G):.2%} of the points)")
+    stats = envelope_stats(V, G, env.clip)
+    print(f"fraction of points above the envelope (G > V): {stats['fraction_above']:.4f}; "
+          f"mean V − G: {stats['mean_gap']:.3f}; points with min(V, C) ≤ 0: {stats['nonpositive_values']}")
     print("clipping value C: " + ("off" if env.clip is None else f"{env.clip:.3f}"))
     print(f"plot: {args.out}")
 

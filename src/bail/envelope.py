@@ -28,14 +28,14 @@ class EnvelopeConfig:
     K: float = 10_000.0  # penalty for V < G, paper Table 2
     lr: float = 3e-3  # Adam, paper Table 2
     weight_decay: float = 2e-2  # L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
-    batch_size: int = 1000  # paper Table 2
-    holdout: float = 0.2  # validation fraction for early stopping, paper §4.2
+    batch_size: int = 1000  # our choice: the paper gives none (the authors' code uses 800)
+    holdout: float = 0.2  # validation fraction for early stopping (§4.1); the fraction is our choice
     max_epochs: int = 50  # authors' code
     patience: int = 4  # epochs without a better validation loss before stopping, authors' code
-    out_scale: float = 3e-3  # small-initialised output layer
+    out_scale: float = 3e-3  # small-initialised output layer, our choice (not in the paper)
     normalize_states: bool = False  # optional state standardisation (not in the paper)
     clip: bool = True  # appendix B.3
-    clip_window: int = 10_000  # W = min(clip_window, ⌈m/100⌉), appendix B.3
+    clip_window: int = 10_000  # appendix B.3's W on 1 M points; W = min(clip_window, ⌈m/100⌉) is our scaling
 
 
 @dataclass
@@ -68,6 +68,19 @@ class Envelope:
         return self.clipped(self.values(observations))
 
 
+def envelope_stats(values: np.ndarray, returns: np.ndarray, clip: float | None) -> dict[str, float | int]:
+    """How the envelope sits on the returns, as ``bail envelope`` prints and ``envelope.json`` stores:
+    ``fraction_above``, the fraction of points above the unclipped envelope (G > V; eq. (3) with
+    a finite K leaves a few); ``mean_gap``, the mean of V − G (how tightly it hugs them); and
+    ``nonpositive_values``, the number of points with min(V, C) ≤ 0, where the selection measures
+    the gap relative to |V| (``bail.selection.border_score``)."""
+    V = np.asarray(values, np.float64)
+    G = np.asarray(returns, np.float64)
+    clipped = V if clip is None else np.minimum(V, clip)
+    return {"fraction_above": float(np.mean(G > V)), "mean_gap": float(np.mean(V - G)),
+            "nonpositive_values": int(np.count_nonzero(clipped <= 0))}
+
+
 def envelope_loss(params: Params, obs: jax.Array, returns: jax.Array, K: float) -> jax.Array:
     """Eq. (3) without the L2 term: mean of ``(V − G)² · (1 if V ≥ G else K)``."""
     v = mlp(params, obs)[:, 0]
@@ -85,29 +98,30 @@ def envelope_optimizer(cfg: EnvelopeConfig = EnvelopeConfig()) -> optax.Gradient
 
 
 def clip_window(m: int, window: int = 10_000) -> int:
-    """W = min(window, ⌈m/100⌉), appendix B.3."""
+    """W = min(window, ⌈m/100⌉): appendix B.3's 10 000 points, 1 % of its 1 M-point batches, scaled
+    to 1 % of smaller batches (our choice: a fixed 10 000 would exceed a small batch)."""
     return max(1, min(window, math.ceil(m / 100)))
 
 
 def clip_value(values: np.ndarray, returns: np.ndarray, window: int) -> float:
     """Clipping value C of appendix B.3 on plain arrays.
 
-    Sort points by V ascending and cut them, from the top, into windows of ``window`` points
-    (the last one may be shorter). C is V at the lowest point of the lowest window such that it
-    and every window above it have V > G for all their points. If the top window already has a
-    point with G ≥ V, no window qualifies and C = max V (nothing is clipped).
+    Appendix B.3, with the points in ascending order of V: "the upper envelope value begins to
+    deviate from the Monte Carlo return at state s_i if V(s_j) > G_j for i ≤ j < i + W", and
+    C = V(s') for the starting point s' of this deviation. The deviation is the region on the
+    right of Figure 1 where V grows past max G: the run of points with V > G that ends at the top
+    of the order. It begins just above the highest point with G ≥ V (the envelope's last contact
+    with the returns), and C is V there when the run holds at least W points. Otherwise nothing
+    deviates and C = max V (nothing is clipped): when the run is shorter than W, and when no
+    point has G ≥ V, since an envelope that never meets the returns has no point where it starts
+    to leave them.
     """
     v = np.asarray(values, np.float64)
     order = np.argsort(v, kind="stable")
-    below = (v > np.asarray(returns, np.float64))[order]  # V > G, in the order of V
-    m = len(v)
-    lowest = m  # sorted position of the lowest point of the qualifying windows
-    for top in range(m, 0, -window):
-        bottom = max(0, top - window)
-        if not below[bottom:top].all():
-            break
-        lowest = bottom
-    return float(v[order[min(lowest, m - 1)]])
+    contacts = np.flatnonzero(v[order] <= np.asarray(returns, np.float64)[order])  # G ≥ V, in the order of V
+    if len(contacts) == 0 or len(v) - (contacts[-1] + 1) < window:
+        return float(v[order[-1]])
+    return float(v[order[contacts[-1] + 1]])
 
 
 def _split(returns: np.ndarray, holdout: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -170,7 +184,7 @@ def _val_loss(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, wei
 
 def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, progress: bool = False,
                  config: EnvelopeConfig | None = None, **overrides) -> Envelope:
-    """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.2).
+    """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.1).
 
     Returns the Envelope with the parameters of the epoch with the lowest validation loss (a
     restored copy, not the last epoch's), its values on ``observations`` (``fitted_values``) and

@@ -34,7 +34,7 @@ from bail.algos.bail import (
 from bail.algos.bcq import BCQConfig, BCQPolicy, bcq_program
 from bail.algos.progressive import ProgressiveConfig, progressive_program
 from bail.data import Batch, load_batch, validate_batch
-from bail.envelope import EnvelopeConfig
+from bail.envelope import EnvelopeConfig, envelope_stats
 from bail.envs import env_spaces
 from bail.errors import CheckpointError, ConfigError
 from bail.evaluate import evaluate
@@ -60,9 +60,10 @@ class TrainConfig:
     dataset: str | None = None  # file or minari:<id>; None = the shipped batch
     algo: str = "bail"  # one of ALGOS
     env_id: str | None = None  # None = the env id stored with the dataset
-    updates: int = 100_000  # policy updates (BC steps; BCQ or progressive iterations)
-    eval_every: int = 5_000  # paper §5
-    eval_episodes: int = 10  # paper §5
+    updates: int = 100_000  # policy updates (BC steps; BCQ or progressive iterations); our CPU-sized
+    # default: the paper's Table 1 reports 1 M updates (§5)
+    eval_every: int = 5_000  # our choice (the paper does not say how often it evaluated)
+    eval_episodes: int = 10  # paper §5: "the test return averaged over 10 episodes"
     seed: int = 0
     clip_actions: bool = False  # clip out-of-bound actions (with a warning) instead of failing
     selection: SelectionConfig = field(default_factory=SelectionConfig)
@@ -237,11 +238,11 @@ def _data_digest(data: tuple) -> str:
 
 
 def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> None:
-    """``envelope.json`` (clipping value, epochs, fraction above) and the Figure-1 ``envelope.png``."""
+    """``envelope.json`` (clipping value, epochs, ``envelope_stats``) and the Figure-1 ``envelope.png``."""
     env = sel.envelope
     write_json(out / "envelope.json", {
         "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
-        "fraction_above": float(np.mean(sel.values >= sel.returns)), "selected": selected})
+        **envelope_stats(sel.values, sel.returns, env.clip), "selected": selected})
     plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 
 

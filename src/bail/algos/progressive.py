@@ -3,9 +3,9 @@
 Each iteration draws one minibatch of b pairs (uniformly, with replacement) and
 
 1. takes one Adam step of the K-penalty regression of eq. (3) on it (Table 2's lr and L2 λ);
-2. computes the ratios G/V on it with the envelope just updated (G and V shifted by the same
-   constant so that min V = 1 when some V ≤ 0, as the static selection of DESIGN 4.4 does);
-3. keeps the ⌈p_t·b⌉ rows with the highest ratio — eq. (4) with x the minibatch's (1 − p_t)
+2. scores the rows by G/V with the envelope just updated (``bail.selection.border_score``,
+   which measures the gap relative to |V| where V ≤ 0, as the static selection does);
+3. keeps the ⌈p_t·b⌉ rows with the highest score — eq. (4) with x the minibatch's (1 − p_t)
    quantile of G/V, ties broken by position in the minibatch;
 4. takes one behavioural-cloning step (Table 3: 400-300 ReLU, tanh to the bounds, Adam) on the
    kept rows only.
@@ -13,7 +13,7 @@ Each iteration draws one minibatch of b pairs (uniformly, with replacement) and
 p_t is the constant p, or falls linearly from 1 to p over the first ``anneal_updates`` iterations.
 Unlike static BAIL (Algorithm 1) there is no hold-out set, no early stopping and no clipping
 (appendix B.3): the envelope is the one the joint training has reached. Differences from the
-authors' code: V ≤ 0 is handled by the shift above (theirs maps V < 1 to exp(V − 1)), the BC loss
+authors' code: V ≤ 0 is handled by that score (theirs maps V < 1 to exp(V − 1)), the BC loss
 is a mean over the kept rows (theirs averages over all b rows with the others weighted 0), and
 ⌈p_t·b⌉ rows are kept (theirs: ⌊p_t·b⌋ plus ties).
 """
@@ -38,6 +38,7 @@ from bail.errors import ConfigError
 from bail.imitation import BCConfig
 from bail.loop import Program
 from bail.memory import to_device
+from bail.selection import border_score
 from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
 
 
@@ -75,14 +76,12 @@ def kept_fraction(update: jax.Array, fraction: float, config: ProgressiveConfig)
 def minibatch_mask(returns: jax.Array, values: jax.Array, fraction: jax.Array) -> jax.Array:
     """Eq. (4) within one minibatch of b rows: True for the ⌈fraction·b⌉ rows with the highest G/V.
 
-    If some V ≤ 0, G and V are first shifted by 1 − min V (so min V = 1), as DESIGN 4.4. Among
-    equal ratios the earlier row is kept. ``fraction`` may be traced (p_t); ⌈fraction·b⌉ is
+    Where V ≤ 0 the score is ``border_score``'s (the gap relative to |V|). Among equal scores
+    the earlier row is kept. ``fraction`` may be traced (p_t); ⌈fraction·b⌉ is
     taken in float32, so an annealed p_t·b within rounding of an integer may keep one row more.
     """
     b = returns.shape[0]
-    shift = jnp.where(values.min() <= 0, 1.0 - values.min(), 0.0)
-    ratio = (returns + shift) / (values + shift)
-    order = jnp.argsort(-ratio, stable=True)
+    order = jnp.argsort(-border_score(returns, values, xp=jnp), stable=True)
     return jnp.zeros(b, bool).at[order].set(jnp.arange(b) < jnp.ceil(fraction * b))
 
 

@@ -19,6 +19,7 @@ Example (``experiments/quick.toml``)::
 
     [variants]                                    # named ablations of an algorithm
     no-clip = { algo = "bail", clip = false }
+    bcq = { algo = "bcq", seeds = [0] }           # a variant's own seeds replace the top-level list
 
     [[batches]]                                   # a batch collected by the sweep
     env = "Walker2d-v5"
@@ -52,7 +53,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 TRAIN_KEYS = ("updates", "eval_every", "eval_episodes", "clip_actions")
-VARIANT_KEYS = ("algo", "clip", "augment", "fraction")
+VARIANT_KEYS = ("algo", "clip", "augment", "fraction", "seeds")
 BATCH_KEYS = ("env", "agent", "noise", "steps", "seeds", "start_steps", "dataset", "name")
 
 
@@ -65,6 +66,7 @@ class Variant:
     clip: bool = True  # appendix B.3 clipping of the envelope
     augment: str = "concat"  # §4.1 augmentation
     fraction: float = 0.25  # p of §4.2
+    seeds: tuple[int, ...] | None = None  # training seeds of this variant; None: the sweep's seeds
 
     def train_config(self, base: TrainConfig) -> TrainConfig:
         """``base`` with this variant's algorithm and selection settings."""
@@ -120,6 +122,10 @@ def _table(d: Any, where: str, keys: tuple[str, ...]) -> dict[str, Any]:
     return d
 
 
+def _int_list(x: Any) -> bool:
+    return isinstance(x, list) and bool(x) and all(isinstance(i, int) and not isinstance(i, bool) for i in x)
+
+
 def _batch_name(b: dict[str, Any], seed: int | None) -> str:
     if "name" in b:
         return str(b["name"]) + ("" if seed is None else f"-b{seed}")
@@ -140,16 +146,20 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
     out = Path(out)
     _table(spec, "sweep", ("name", "seeds", "algos", "train", "variants", "batches"))
     seeds = spec.get("seeds", [0])
-    if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds)):
+    if not _int_list(seeds):
         raise ConfigError("seeds must be a non-empty list of integers")
     variants = {a: Variant(a, a) for a in ALGOS}
     vspec = spec.get("variants", {})
     if not isinstance(vspec, dict):
         raise ConfigError("[variants] must be a table")
     for name, v in vspec.items():
-        v = _table(v, f"[variants.{name}]", VARIANT_KEYS)
+        v = dict(_table(v, f"[variants.{name}]", VARIANT_KEYS))
         if v.get("algo") not in ALGOS:
             raise ConfigError(f"[variants.{name}]: algo must be one of {', '.join(ALGOS)}")
+        if "seeds" in v:
+            if not _int_list(v["seeds"]):
+                raise ConfigError(f"[variants.{name}]: seeds must be a non-empty list of integers")
+            v["seeds"] = tuple(v["seeds"])
         try:
             variants[name] = Variant(name, **v)
         except TypeError as e:
@@ -182,7 +192,7 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
             entries = [(name, dataset, None)]
         else:
             entries, batch_seeds = [], b.get("seeds", [0])
-            if not (isinstance(batch_seeds, list) and batch_seeds and all(isinstance(x, int) for x in batch_seeds)):
+            if not _int_list(batch_seeds):
                 raise ConfigError(f"[[batches]] #{i + 1}: seeds must be a non-empty list of integers")
             for seed in batch_seeds:
                 name = _unique(_batch_name(b, seed), sources)
@@ -198,7 +208,7 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
                 entries.append((name, str(path), name))
         for name, dataset, needs in entries:
             for algo in algos:
-                for seed in seeds:
+                for seed in variants[algo].seeds or seeds:
                     config = replace(variants[algo].train_config(base), dataset=dataset, env_id=b["env"], seed=seed)
                     train.append(TrainCell(name, algo, seed, config, out / "runs" / name / algo / f"s{seed}", needs))
     return Sweep(str(spec.get("name", out.name)), spec, tuple(collect), tuple(train), sources)
