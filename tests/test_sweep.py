@@ -206,3 +206,14 @@ def test_bad_inputs_to_sweep_and_report_fail_in_one_line_and_write_nothing(tmp_p
     assert main(["report", str(tmp_path / "exp")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("bail: error:") for line in err)
+
+
+def test_cells_are_scheduled_batch_by_batch_costliest_first(tmp_path):
+    from bail.experiments.runner import _schedule
+    s = {"algos": ["bc", "bcq"], "batches": [{"env": "Hopper-v5", "steps": 500}, {"env": "Walker2d-v5", "steps": 500}]}
+    sweep = sweep_from_spec(s, tmp_path)
+    cells = sorted([*sweep.train, *sweep.collect], key=_schedule(sweep))
+    assert [c.label for c in cells] == [
+        "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s0",
+        "train Hopper-v5-ddpg-sigma0.5-b0/bc/s0", "collect Walker2d-v5-ddpg-sigma0.5-b0",
+        "train Walker2d-v5-ddpg-sigma0.5-b0/bcq/s0", "train Walker2d-v5-ddpg-sigma0.5-b0/bc/s0"]

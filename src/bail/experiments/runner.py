@@ -24,13 +24,21 @@ from bail.files import json_default, write_json
 BACKENDS = ("local", "ray")
 # Rough cost of a training cell relative to a BC-based one (one core: a BCQ update takes about
 # 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations).
-# The most expensive cells start first, so a long cell does not begin last while workers idle.
 UPDATE_COST = {"bcq": 20.0, "progressive": 5.0}
 
 
-def _cost(cell: CollectCell | TrainCell) -> float:
-    """Scheduling priority: batches first (training cells wait for them), then the costliest."""
-    return float("inf") if isinstance(cell, CollectCell) else UPDATE_COST.get(cell.config.algo, 1.0)
+def _schedule(sweep: Sweep) -> Callable[[CollectCell | TrainCell], tuple]:
+    """Sort key of the cells to run: batch by batch in the sweep file's order — a batch's
+    collection, then its training cells, costliest first. On a few local workers whole batches
+    finish early (instead of every batch being collected before any training starts), and a long
+    cell does not begin last while the other workers idle."""
+    rank = {name: i for i, name in enumerate(sweep.batch_sources)}
+
+    def key(cell: CollectCell | TrainCell) -> tuple:
+        if isinstance(cell, CollectCell):
+            return rank[cell.batch], 0, 0.0
+        return rank[cell.batch], 1, -UPDATE_COST.get(cell.config.algo, 1.0)
+    return key
 
 
 @dataclass
@@ -171,7 +179,8 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
     skipped = len(sweep.collect) + len(sweep.train) - len(todo_collect) - len(todo_train)
     missing = {c.batch for c in todo_collect}
     ready: list[CollectCell | TrainCell] = todo_collect + [t for t in todo_train if t.needs not in missing]
-    ready.sort(key=_cost, reverse=True)
+    schedule = _schedule(sweep)
+    ready.sort(key=schedule)
     waiting = [t for t in todo_train if t.needs in missing]
     total = len(ready) + len(waiting)
     log(f"sweep {sweep.name}: {total} cells to run, {skipped} already finished ({backend} backend)")
@@ -198,7 +207,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
                 if ok:
                     write_json(batch_info_path(out, cell.batch), batch_info(cell.batch, str(cell.path)))
                     ready += [t for t in waiting if t.needs == cell.batch]
-                    ready.sort(key=_cost, reverse=True)
+                    ready.sort(key=schedule)
                 else:
                     failed += [(t.label, f"its batch {cell.batch} failed") for t in waiting if t.needs == cell.batch]
                     ran += sum(t.needs == cell.batch for t in waiting)
