@@ -4,6 +4,8 @@ import jax
 import numpy as np
 import pytest
 
+import bail.evaluate
+
 from bail.envs import make_env, normalized_score
 from bail.evaluate import EvalResult, evaluate
 from bail.nets import Policy, init_mlp, to_numpy
@@ -58,14 +60,41 @@ def test_matches_loop_for_mlp_policy():
     np.testing.assert_allclose(result.returns, ref_returns, rtol=1e-4)
 
 
-def test_statistics_and_normalised_score():
-    result = evaluate(elementwise_policy, ENV, episodes=3, seed=0)
+class CountingEnv:
+    """A toy environment with hand-checkable returns: reset with seed s, an episode lasts s + 1
+    steps and every step pays 100·a[0]. The policy below plays a[0] = s + 1, so episode s
+    returns 100·(s + 1)²: 100, 400, 900 for seeds 0, 1, 2."""
+
+    def reset(self, seed=None):
+        self.seed, self.t = seed, 0
+        return np.array([float(seed)]), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([float(self.seed)]), 100.0 * float(action[0]), self.t == self.seed + 1, False, {}
+
+    def close(self):
+        pass
+
+
+def test_statistics_and_normalised_score(monkeypatch):
+    monkeypatch.setattr(bail.evaluate, "make_env", lambda env_id: CountingEnv())
+    result = evaluate(lambda obs: obs + 1.0, ENV, episodes=3, seed=0)
     assert isinstance(result, EvalResult)
-    assert result.mean == pytest.approx(np.mean(result.returns))
-    assert result.std == pytest.approx(np.std(result.returns))
-    assert result.normalized_mean == pytest.approx(normalized_score(ENV, result.mean))
-    lo, hi = -20.272305, 3234.3
-    assert result.normalized_std == pytest.approx(100 * result.std / (hi - lo))
+    assert result.returns.tolist() == [100.0, 400.0, 900.0] and result.lengths.tolist() == [1, 2, 3]
+    # By hand: mean 1400/3; population variance E[R²] − mean² = 980000/3 − 1960000/9 = 980000/9.
+    assert result.mean == pytest.approx(466.6666666666667, rel=1e-12)
+    assert result.std == pytest.approx(329.9831645537222, rel=1e-12)  # √980000 / 3 (ddof 0)
+    # D4RL's Hopper references (d4rl/infos.py REF_MIN_SCORE / REF_MAX_SCORE): random −20.272305,
+    # expert 3234.3. 100·(466.667 + 20.272305)/3254.572305 and 100·329.983/3254.572305:
+    assert result.normalized_mean == pytest.approx(14.961688542564632, rel=1e-9)
+    assert result.normalized_std == pytest.approx(10.139063865527552, rel=1e-9)
+
+
+def test_normalised_score_is_0_for_random_and_100_for_expert_hopper():
+    assert normalized_score("Hopper-v5", -20.272305) == pytest.approx(0.0, abs=1e-12)
+    assert normalized_score("Hopper-v5", 3234.3) == pytest.approx(100.0)
+    assert normalized_score("Hopper-v2", 1607.0138475) == pytest.approx(50.0)  # (lo + hi)/2 by hand
 
 
 def test_seed_controls_episodes():
