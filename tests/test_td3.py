@@ -7,7 +7,7 @@ import pytest
 from conftest import assert_collected_batch_is_well_formed
 
 from bail.agents import TD3, TD3Config, make_agent
-from bail.agents.ddpg import actor_apply
+from bail.agents.ddpg import actor_apply, soft_update
 from bail.agents.td3 import update_many
 from bail.collect import CollectConfig, collect
 from bail.nets import load_tensors
@@ -63,6 +63,80 @@ def test_update_reduces_critic_loss_on_a_fixed_buffer():
     agent.update(400)
     losses = agent.update(20)
     assert all(np.isfinite(v) for v in losses.values()) and losses["critic_loss"] < 0.5 * first
+
+
+def test_soft_update_on_hand_made_params():
+    target = [{"w": jnp.array([[1.0, 2.0]]), "b": jnp.array([0.0])}]
+    online = [{"w": jnp.array([[3.0, -2.0]]), "b": jnp.array([10.0])}]
+    out = soft_update(target, online, 0.25)  # 0.75·target + 0.25·online, by hand:
+    np.testing.assert_allclose(np.asarray(out[0]["w"]), [[1.5, 1.0]])
+    np.testing.assert_allclose(np.asarray(out[0]["b"]), [2.5])
+
+
+DELAYED = TD3Config(actor_hidden=(8,), critic_hidden=(8, 8), batch_size=16, policy_delay=3, tau=0.3)
+
+
+def test_policy_delay_3_and_polyak_tau_over_seven_updates():
+    # TD3 (Fujimoto et al. 2018, Algorithm 1): critics every update; actor and targets every d-th,
+    # targets as θ' ← τθ + (1 − τ)θ'. With d = 3, updates 3 and 6 of 1..7 move the actor.
+    agent = TD3(OBS_DIM, LOW, HIGH, capacity=400, seed=1, config=DELAYED)
+    agent.add_episode(*random_transitions(np.random.default_rng(1), 100), np.zeros(100, bool))
+    actor_steps = []
+    for t in range(1, 8):
+        before = snapshot(agent)
+        losses = agent.update(1)
+        after = snapshot(agent)
+        assert changed(before.critic, after.critic) and int(after.step) == t
+        if changed(before.actor, after.actor):
+            actor_steps.append(t)
+            assert np.isfinite(losses["actor_loss"])
+            for target, online in (("actor_target", "actor"), ("critic_target", "critic")):
+                expected = jax.tree.map(lambda old, new: 0.7 * old + 0.3 * new,
+                                        getattr(before, target), getattr(after, online))
+                for got, want in zip(jax.tree.leaves(getattr(after, target)), jax.tree.leaves(expected)):
+                    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+        else:
+            assert np.isnan(losses["actor_loss"])
+            assert not changed(before.actor_target, after.actor_target)
+            assert not changed(before.critic_target, after.critic_target)
+    assert actor_steps == [3, 6]
+
+
+def abs_critic(scale=1.0, zero_output=False):
+    """A hand-made critic [s, a] → 6 → 6 → 1 with Q(s, a) = scale · Σ_k |a_k − centre_k| / half_k:
+    units 2k and 2k+1 are ReLU(±(a_k − centre_k)/half_k), the second layer is the identity."""
+    centre, half = (HIGH + LOW) / 2, (HIGH - LOW) / 2
+    w1, b1 = np.zeros((OBS_DIM + 3, 6), np.float32), np.zeros(6, np.float32)
+    for k in range(3):
+        w1[OBS_DIM + k, 2 * k], b1[2 * k] = 1 / half[k], -centre[k] / half[k]
+        w1[OBS_DIM + k, 2 * k + 1], b1[2 * k + 1] = -1 / half[k], centre[k] / half[k]
+    w3 = np.full((6, 1), 0.0 if zero_output else scale, np.float32)
+    return [{"w": jnp.asarray(w1), "b": jnp.asarray(b1)}, {"w": jnp.eye(6), "b": jnp.zeros(6)},
+            {"w": jnp.asarray(w3), "b": jnp.zeros(1)}]
+
+
+# σ so large that every draw of σ·ε is clipped to ±c.
+NOISY = TD3Config(actor_hidden=(8,), critic_hidden=(6, 6), batch_size=32, policy_noise=1e6, noise_clip=0.3)
+
+
+@pytest.mark.parametrize("target_scales", [(1.0, 2.0), (2.0, 1.0), (1.0, 1.0)])
+def test_target_smoothing_noise_is_clipped_to_c_times_the_half_range(target_scales):
+    # Critic target y = r + γ min_j Q'_j(s', clip(μ'(s') + clip(σε, ±c)·half, low, high)).
+    # With μ'(s') = centre (zero output layer) and |σε| > c, a' − centre = ±c·half per dimension,
+    # so the hand-made Q' = Σ_k |a'_k − centre_k|/half_k = 3c, and min over (Q, 2Q) is Q.
+    # r = 1, no terminals: y = 1 + 0.99 · 0.9 = 1.891; the online critic outputs 0, so the
+    # reported critic loss (two critics, before the step) is 2 · 1.891² = 7.151762.
+    # (Unclipped noise would give Q' = 3 and y = 3.97; max instead of min y = 2.782.)
+    agent = TD3(OBS_DIM, LOW, HIGH, capacity=64, seed=0, config=NOISY)
+    rng = np.random.default_rng(0)
+    obs, act, _, next_obs = random_transitions(rng, 50)
+    agent.add_episode(obs, act, np.ones(50, np.float32), next_obs, np.zeros(50, bool))
+    actor_target = [dict(layer) for layer in agent.state.actor_target]
+    actor_target[-1] = {"w": jnp.zeros_like(actor_target[-1]["w"]), "b": jnp.zeros_like(actor_target[-1]["b"])}
+    agent.state = agent.state._replace(
+        critic=(abs_critic(zero_output=True), abs_critic(zero_output=True)),
+        critic_target=tuple(abs_critic(scale) for scale in target_scales), actor_target=actor_target)
+    assert agent.update(1)["critic_loss"] == pytest.approx(7.151762, rel=1e-5)
 
 
 def test_update_does_not_recompile_for_new_episode_lengths():
@@ -121,9 +195,16 @@ def test_state_arrays_round_trip_keeps_the_delay_phase():
         TD3(OBS_DIM, LOW, HIGH, capacity=10).load_state_arrays(a.state_arrays())
 
 
-def test_make_agent_builds_td3_with_defaults():
+def test_make_agent_builds_td3_with_the_reference_networks():
+    # Fujimoto's TD3.py: actor s → 256 → 256 → |A|, each critic [s, a] → 256 → 256 → 1;
+    # main.py: start_timesteps = 25e3.
     agent = make_agent("td3", OBS_DIM, LOW, HIGH, capacity=10, seed=0, chunk=5)
-    assert isinstance(agent, TD3) and agent.config == TD3Config() and agent.start_steps == 25_000
+    assert isinstance(agent, TD3) and agent.start_steps == 25_000 and agent.replay.chunk == 5
+    shapes = lambda params: [layer["w"].shape for layer in params]
+    assert shapes(agent.state.actor) == [(11, 256), (256, 256), (256, 3)]
+    for critic in agent.state.critic:
+        assert shapes(critic) == [(14, 256), (256, 256), (256, 1)]
+    assert agent.replay.data.obs.shape == (15, 11)  # capacity + one chunk of padding
 
 
 # --- collection ----------------------------------------------------------------------------------------
