@@ -1,5 +1,7 @@
 """Tests for bail.agents.sac (squashed-Gaussian SAC with automatic temperature) and SAC collection."""
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,6 +61,40 @@ def test_temperature_moves_towards_the_entropy_target():
     low_target.update(50)
     high_target.update(50)
     assert low_target.alpha < 0.99 and high_target.alpha > 1.01
+
+
+LOW2, HIGH2 = np.array([-1.0, 0.0], np.float32), np.array([1.0, 2.0], np.float32)
+TAU = SACConfig(actor_hidden=(16,), critic_hidden=(16, 16), batch_size=16, tau=0.3)
+
+
+def two_dim_agent(config):
+    agent = SAC(OBS_DIM, LOW2, HIGH2, capacity=100, seed=2, config=config)
+    rng = np.random.default_rng(2)
+    obs = rng.normal(size=(60, OBS_DIM)).astype(np.float32)
+    act = rng.uniform(LOW2, HIGH2, size=(60, 2)).astype(np.float32)
+    agent.add_episode(obs, act, act[:, 0] - obs[:, 1], rng.normal(size=(60, OBS_DIM)).astype(np.float32),
+                      np.zeros(60, bool))
+    return agent
+
+
+def test_critic_targets_move_by_polyak_tau_at_every_update():
+    # Haarnoja et al. 2018b, Algorithm 1: after every gradient step θ̄ ← τθ + (1 − τ)θ̄.
+    agent = two_dim_agent(TAU)
+    for _ in range(2):
+        before = jax.tree.map(np.array, agent.state.critic_target)
+        agent.update(1)
+        expected = jax.tree.map(lambda old, new: 0.7 * old + 0.3 * np.asarray(new), before, agent.state.critic)
+        for got, want in zip(jax.tree.leaves(agent.state.critic_target), jax.tree.leaves(expected)):
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+
+
+def test_default_target_entropy_is_minus_the_action_dimension():
+    # Table 1 of Haarnoja et al. 2018b: H̄ = −dim(A), here −2 (two action dimensions, 11-dim states).
+    default, explicit = two_dim_agent(TAU), two_dim_agent(replace(TAU, target_entropy=-2.0))
+    default.update(3)
+    explicit.update(3)
+    assert default.alpha != 1.0  # the temperature did move
+    assert not any(leaves_differ(default.state, explicit.state))
 
 
 def test_update_does_not_recompile_for_new_episode_lengths():
@@ -209,6 +245,12 @@ def test_cli_collect_sac_uses_the_agents_start_steps_by_default(tmp_path):
     assert main(["collect", "--agent", "sac", "--start-steps", "-1", "--out", str(tmp_path / "x.h5")]) == 2
 
 
-def test_make_agent_builds_sac_with_defaults():
+def test_make_agent_builds_sac_with_the_papers_networks():
+    # Haarnoja et al. 2018b, Table 1: two hidden layers of 256 for the actor (mean and log σ per
+    # action dimension: 2·3 outputs) and for each critic [s, a] → 256 → 256 → 1; α starts at 1.
     agent = make_agent("sac", OBS_DIM, LOW, HIGH, capacity=10, seed=0, chunk=5)
-    assert isinstance(agent, SAC) and agent.config == SACConfig() and agent.replay.chunk == 5
+    assert isinstance(agent, SAC) and agent.replay.chunk == 5 and agent.alpha == 1.0
+    shapes = lambda params: [layer["w"].shape for layer in params]
+    assert shapes(agent.state.actor) == [(11, 256), (256, 256), (256, 6)]
+    for critic in agent.state.critic:
+        assert shapes(critic) == [(14, 256), (256, 256), (256, 1)]
