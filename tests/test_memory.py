@@ -1,6 +1,7 @@
 """bail.memory: aligned buffers, zero-copy device arrays, and the data paths that use them."""
 
 import gc
+import os
 
 import jax
 import numpy as np
@@ -10,7 +11,7 @@ from bail.data import Batch
 from bail.data.io import load_batch, save_batch
 from bail.data.validate import validate_batch
 from bail.envelope import _epoch, fit_envelope
-from bail.memory import ALIGN, aligned, aligned_empty, aligned_rows, is_aligned, release_freed_memory, to_device
+from bail.memory import ALIGN, _malloc_trim, aligned, aligned_empty, aligned_rows, is_aligned, release_freed_memory, to_device
 
 
 @pytest.mark.parametrize("shape", [0, 1, 7, (3, 5), (1000, 11), (0, 4)])
@@ -64,12 +65,32 @@ def test_aligned_rows():
     assert np.array_equal(aligned_rows(a[:, 0], a[:, 0] > 0), a[a[:, 0] > 0, 0])
 
 
-def test_release_freed_memory_keeps_live_data():
-    live = np.arange(1_000_000, dtype=np.float64)
-    garbage = [np.ones(100_000) for _ in range(50)]
-    del garbage
+def _rss_bytes():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024  # kB
+    pytest.skip("no VmRSS in /proc/self/status")
+
+
+@pytest.mark.skipif(_malloc_trim() is None or not os.path.exists("/proc/self/status"),
+                    reason="needs glibc's malloc_trim and Linux's /proc")
+def test_release_freed_memory_returns_freed_heap_pages_and_keeps_live_data():
+    # 640 freed 100 kB arrays (below glibc's 128 kB mmap threshold: heap chunks) with a live 4 kB
+    # array after each, so the holes cannot be handed back by trimming the top of the heap: only
+    # malloc_trim returns them. The docstring promises the freed memory goes back to the OS.
+    freed, live = [], []
+    for i in range(640):
+        freed.append(np.full(100_000 // 8, float(i)))
+        live.append(np.full(512, float(i)))
+    saved = [a.copy() for a in live]
+    freed_bytes = sum(a.nbytes for a in freed)
+    del freed
+    before = _rss_bytes()
     release_freed_memory()
-    assert live.sum() == 999_999 * 1_000_000 / 2
+    after = _rss_bytes()
+    assert before - after > 0.5 * freed_bytes, (before - after) / 2**20
+    assert all(np.array_equal(a, b) for a, b in zip(live, saved))
 
 
 def _batch(m=500, seed=0):
