@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from bail.algos.bail import SelectionConfig, batch_returns
 from bail.data.batch import Batch
 from bail.errors import ConfigError
 from bail.returns import mc_returns
@@ -114,3 +115,44 @@ def test_bad_arguments():
         mc_returns(np.ones(3), np.zeros(3), np.zeros(3), augment="bogus")
     with pytest.raises(ConfigError):
         mc_returns(np.ones(3), np.zeros(3), np.zeros(3), augment="wrap")
+
+
+def inferred_boundary_batch(last_flagged_timeout=False):
+    """Three episodes, γ = 0.5, rewards 1..6, 1-dim states:
+    [0, 1] ends with a terminal flag; [2, 3] ends with no flag, only next_observations[3] (= 10)
+    differs from observations[4] (= 20); [4, 5] is the buffer's unflagged end (or, if asked, a
+    flagged timeout). The last next_observation of each of the last two episodes is the episode's
+    first state, so 'wrap' re-enters at its start."""
+    obs = np.array([[0.0], [1.0], [10.0], [11.0], [20.0], [21.0]], np.float32)
+    nxt = np.array([[1.0], [2.0], [11.0], [10.0], [21.0], [20.0]], np.float32)
+    term = np.array([0, 1, 0, 0, 0, 0], bool)
+    tout = np.array([0, 0, 0, 0, 0, last_flagged_timeout], bool)
+    return Batch(obs, np.zeros((6, 1), np.float32), np.arange(1, 7, dtype=np.float32), nxt, term, tout)
+
+
+@pytest.mark.parametrize("augment, horizon, expected", [
+    # eq. (1) per episode: [1 + 2/2, 2 | 3 + 4/2, 4 | 5 + 6/2, 6]
+    ("none", 1000, [2.0, 2.0, 5.0, 4.0, 8.0, 6.0]),
+    # §4.1: the next episode is concatenated across the inferred boundary (never across the
+    # terminal): G3 = 4 + (5 + 3)/2 = 8, G2 = 3 + 8/2 = 7.
+    ("concat", 1000, [2.0, 2.0, 7.0, 8.0, 8.0, 6.0]),
+    # ... the same sums cut at H = 2 terms: G2 = 3 + 2, G3 = 4 + 5/2.
+    ("concat", 2, [2.0, 2.0, 5.0, 6.5, 8.0, 6.0]),
+    # 'wrap' treats the inferred boundary as a timeout and cycles over [2, 3] for H = 4 terms:
+    # G2 = 3 + 4/2 + 3/4 + 4/8 = 6.25, G3 = 4 + 3/2 + 4/4 + 3/8 = 6.875; the unflagged buffer end
+    # is not a timeout, so [4, 5] keeps its plain return.
+    ("wrap", 4, [2.0, 2.0, 6.25, 6.875, 8.0, 6.0]),
+])
+def test_batch_returns_with_inferred_boundaries(augment, horizon, expected):
+    batch = inferred_boundary_batch()
+    assert not batch.timeouts.any()
+    G = batch_returns(batch, SelectionConfig(gamma=0.5, horizon=horizon, augment=augment))
+    np.testing.assert_allclose(G, expected, rtol=0, atol=1e-12)
+
+
+def test_batch_returns_wraps_a_flagged_last_timeout_but_not_an_unflagged_end():
+    # With a timeout flag on the last transition, [4, 5] cycles too:
+    # G4 = 5 + 6/2 + 5/4 + 6/8 = 10, G5 = 6 + 5/2 + 6/4 + 5/8 = 10.625.
+    cfg = SelectionConfig(gamma=0.5, horizon=4, augment="wrap")
+    G = batch_returns(inferred_boundary_batch(last_flagged_timeout=True), cfg)
+    np.testing.assert_allclose(G, [2.0, 2.0, 6.25, 6.875, 10.0, 10.625], rtol=0, atol=1e-12)
