@@ -1,12 +1,16 @@
 """The bail command end to end on tiny data, and its answer to bad input."""
 
+import hashlib
+import json
 import subprocess
 import sys
 
 import h5py
 import numpy as np
 import pytest
+from safetensors import safe_open
 
+import bail.train
 from bail.cli import main
 from bail.nets import Policy
 
@@ -55,10 +59,65 @@ def test_export_then_train_from_minari(tiny_h5, tmp_path, capsys, monkeypatch):
     run_user_error(["train", "--dataset", "minari:test/none-v0"], capsys)
 
 
+def brute_force_concat_returns(rewards, gamma=0.99, horizon=1000):
+    """Eq. (1) with §4.1's augmentation on a buffer without terminals: the following episodes are
+    concatenated and the sum runs on for H terms (DESIGN's H = 1000), or to the buffer's end."""
+    G = np.zeros(len(rewards))
+    for i in range(len(rewards)):
+        r = rewards[i:i + horizon].astype(np.float64)
+        G[i] = r @ gamma ** np.arange(len(r))
+    return G
+
+
+def training_data_digest(batch, mask):
+    """SHA-256 of the rows a run trained on, observations then actions, as float32 bytes (what a
+    run's state.safetensors records as data_sha256)."""
+    h = hashlib.sha256()
+    for a in (batch.observations[mask], batch.actions[mask]):
+        h.update(np.ascontiguousarray(a, np.float32))
+    return h.hexdigest()
+
+
 @pytest.mark.parametrize("algo", ["bail-td", "highest", "recent"])
-def test_other_algos(tiny_h5, tmp_path, capsys, algo):
-    run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(tmp_path / algo),
-            "--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet"], capsys)
+def test_other_algos_select_what_their_definitions_say(tiny_h5, tmp_path, capsys, monkeypatch, algo):
+    selections = []
+
+    def spy(*args, **kwargs):
+        selections.append(real_select_pairs(*args, **kwargs))
+        return selections[-1]
+
+    real_select_pairs = bail.train.select_pairs
+    monkeypatch.setattr(bail.train, "select_pairs", spy)
+    run = tmp_path / algo
+    out = run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(run), "--fraction", "0.2501",
+                  "--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet"], capsys)
+    batch = hopper_like_batch()  # what tiny_h5 holds
+    m = len(batch)
+    assert m == 3000 and not batch.terminals.any()
+    if algo == "recent":  # §5.1: the last ⌈p·m⌉ = ⌈0.2501 · 3000⌉ = 751 pairs of the buffer
+        expected = np.arange(m) >= m - 751
+    elif algo == "highest":  # §5.1: the 751 pairs with the highest returns G_i
+        G = brute_force_concat_returns(batch.rewards)
+        expected = np.zeros(m, bool)
+        expected[np.argsort(-G)[:751]] = True
+    else:  # eq. (5): r_i + γ V(s'_i)(1 − d_i) > x V(s_i), V = min(envelope, C) (appendix B.3)
+        (sel,) = selections
+        env = sel.envelope
+        assert env.clip == json.loads((run / "envelope.json").read_text())["clip"]
+        v = np.minimum(env.values(batch.observations), env.clip)
+        v_next = np.minimum(env.values(batch.next_observations), env.clip)
+        lhs = batch.rewards.astype(np.float64) + 0.99 * v_next * (1 - batch.terminals)
+        expected = lhs > 0.96 * v
+        assert 0 < expected.sum() < m  # a selection that can go wrong either way
+        near = np.abs(lhs - 0.96 * v) < 1e-9  # rounding may only flip points on the border
+        assert np.all((sel.mask == expected) | near)
+    n = int(expected.sum())
+    assert f"selected {n} of the batch" in out
+    rows = (run / "metrics.csv").read_text().splitlines()
+    col = rows[0].split(",").index("selected")
+    assert [int(row.split(",")[col]) for row in rows[1:]] == [n]
+    with safe_open(run / "state.safetensors", "np") as f:  # the run trained on exactly these rows
+        assert f.metadata()["data_sha256"] == training_data_digest(batch, expected)
 
 
 def test_plain_d4rl_file_trains(tmp_path, capsys):
