@@ -119,6 +119,9 @@ def test_report_is_reproduced_from_the_small_files_alone(tiny_h5, tmp_path):
     report(copy)
     for name in ("table1.md", "table1.csv"):
         assert (copy / "report" / name).read_text() == (out / "report" / name).read_text()
+    md = (out / "report" / "table1.md").read_text()
+    assert "| Hopper-v5 |" in md and "(2) |" in md  # every cell carries its number of runs: 2 seeds
+    assert "## Interquartile mean" in md
 
 
 def test_behaviour_stats_pool_the_final_evaluations():
@@ -217,3 +220,11 @@ def test_cells_are_scheduled_batch_by_batch_costliest_first(tmp_path):
         "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s0",
         "train Hopper-v5-ddpg-sigma0.5-b0/bc/s0", "collect Walker2d-v5-ddpg-sigma0.5-b0",
         "train Walker2d-v5-ddpg-sigma0.5-b0/bcq/s0", "train Walker2d-v5-ddpg-sigma0.5-b0/bc/s0"]
+
+
+def test_interquartile_mean_and_its_interval():
+    from bail.experiments.report import iqm_ci
+    iqm, low, high = iqm_ci(np.array([1.0, 2.0, 3.0, 10.0, 11.0]))  # trims 1 at each end: mean(2, 3, 10)
+    assert iqm == 5.0 and 1.0 <= low <= iqm <= high <= 11.0 and low < high
+    assert iqm_ci(np.array([1.0, 2.0, 3.0, 100.0]))[0] == 2.5  # mean(2, 3)
+    assert iqm_ci(np.array([7.0])) == (7.0, 7.0, 7.0)

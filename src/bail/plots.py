@@ -34,28 +34,54 @@ def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.nda
                 behaviour: dict[str, tuple[float, float] | None], path: str | Path, title: str) -> None:
     """Learning curves (paper Fig. 2–3): one panel per batch, for each algorithm its mean return
     over seeds against updates with a ±1 std band, and the final behaviour policy as a line with
-    its ±1 std band. ``panels[batch][algorithm] = (updates, mean, std)``."""
+    its ±1 std band; each panel's legend sits below it. ``panels[batch][label] = (updates, mean,
+    std)``."""
     n = len(panels)
-    cols = min(n, 3)
+    cols = 2 if n == 4 else min(n, 3)
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), dpi=110, squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.6 * rows), dpi=110, squeeze=False)
     for ax, (batch, curves) in zip(axes.flat, panels.items()):
+        handles, labels = [], []
         for i, (algo, (x, mean, std)) in enumerate(curves.items()):
             color = f"C{i}"
-            ax.plot(x, mean, color=color, lw=1.6, label=algo)
-            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+            line, = ax.plot(x, mean, color=color, lw=1.6)
+            band = ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+            handles.append((line, band))
+            labels.append(algo)
         if behaviour.get(batch) is not None:
             m, s = behaviour[batch]
-            ax.axhline(m, color="black", ls="--", lw=1.2, label="final behaviour policy")
-            ax.axhspan(m - s, m + s, color="black", alpha=0.08, lw=0)
+            line = ax.axhline(m, color="black", ls="--", lw=1.2)
+            band = ax.axhspan(m - s, m + s, color="black", alpha=0.08, lw=0)
+            handles.append((line, band))
+            labels.append("final behaviour policy ± std")
         ax.set_title(batch, fontsize=10)
         ax.set_xlabel("updates")
-        ax.set_ylabel("return (mean ± std over seeds)")
+        ax.set_ylabel("return")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
+        # below the axes, so that it never covers a curve
+        ax.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
-    fig.suptitle(title)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def tile_images(images: dict[str, str | Path], path: str | Path, title: str) -> None:
+    """Several saved figures (e.g. each batch's Figure-1 envelope) side by side in one PNG,
+    two per row, each under its key."""
+    n = len(images)
+    cols = min(n, 2)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(7 * cols, 4.6 * rows), dpi=110, squeeze=False)
+    for ax, (name, image) in zip(axes.flat, images.items()):
+        ax.imshow(plt.imread(image))
+        ax.set_title(name, fontsize=10)
+        ax.axis("off")
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
