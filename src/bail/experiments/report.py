@@ -216,3 +216,38 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
                     "Upper envelopes with their clipping values (paper Figure 1), each batch's first BAIL seed")
         written.append(out / "fig1_envelopes.png")
     return written
+
+
+def plot_runs(run_dirs: list[str | Path], path: str | Path) -> Path:
+    """``bail plot``: the learning curves of run directories in one figure. Runs that differ only
+    in their seed are drawn together as their mean ± std over seeds; any other run as its own
+    curve, named by its directory. Returns the PNG's path; raises ConfigError for a directory
+    that is not a run or has no evaluation yet."""
+    groups: dict[str, list[tuple[Path, dict, np.ndarray, np.ndarray]]] = {}
+    for d in map(Path, run_dirs):
+        try:
+            config = json.loads((d / "config.json").read_text())
+            with open(d / "metrics.csv", newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
+            algo = config["algo"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ConfigError(f"{d}: not a readable run directory ({type(e).__name__}: {e})") from None
+        if not rows:
+            raise ConfigError(f"{d}: no evaluated updates to plot yet")
+        key = json.dumps({k: v for k, v in config.items() if k not in ("seed", "bail_version")}, sort_keys=True)
+        groups.setdefault(key, []).append((d, config, np.array([int(r["update"]) for r in rows]),
+                                           np.array([float(r["return_mean"]) for r in rows])))
+    curves, envs = {}, set()
+    for group in groups.values():
+        d, config, updates, _ = group[0]
+        envs.add(config.get("resolved_env_id") or "no env")
+        algo = LABELS.get(config["algo"], config["algo"])
+        label = f"{algo} ({len(group)} seeds)" if len(group) > 1 else f"{algo}: {d}"
+        n = min(len(g[3]) for g in group)
+        y = np.stack([g[3][:n] for g in group])
+        curves[label] = (updates[:n], y.mean(0), y.std(0))
+    path = Path(path)
+    together = any(len(g) > 1 for g in groups.values())
+    plot_curves({", ".join(sorted(envs)): curves}, {}, path,
+                "Learning curves: return at each evaluation" + (" (mean ± std over seeds)" if together else ""))
+    return path
