@@ -22,3 +22,7 @@ class EnvError(BailError):
 
 class CheckpointError(BailError):
     """A run directory or checkpoint is missing, incomplete or tampered with."""
+
+
+class WriteError(BailError):
+    """A file cannot be written (no space left, read-only directory, ...); the old file is intact."""

@@ -4,27 +4,37 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import uuid
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from bail.errors import BailError
+from bail.errors import BailError, WriteError
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None],
-                 error: type[BailError] = BailError) -> None:
+                 error: type[BailError] = WriteError) -> None:
     """Run ``write(tmp)`` on a fresh temporary path next to ``path``, fsync it, rename it over.
 
-    On any failure the temporary file is removed and ``path`` is left as it was; an OSError is
-    re-raised as ``error`` naming the path.
+    The file gets the mode of a normally created one (0o666 less the umask), also when
+    ``write`` itself replaces ``tmp`` by a private file (safetensors writes ``-rw-------``).
+    On any failure the temporary file is removed and ``path`` is left as it was; an OSError
+    (no space left, a read-only directory) is re-raised as ``error`` naming the path.
     """
     path = Path(path)
     tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:12]}.tmp"
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        # Create tmp as open() would, to learn the usual mode without touching the process umask.
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        try:
+            mode = stat.S_IMODE(os.fstat(fd).st_mode)
+        finally:
+            os.close(fd)
         write(tmp)
+        os.chmod(tmp, mode)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -158,10 +158,10 @@ def unflatten_params(tensors: dict[str, np.ndarray]) -> dict[str, list[dict[str,
 
 
 def save_tensors(path: str | Path, tensors: dict[str, np.ndarray], metadata: dict[str, str]) -> None:
-    """Write a safetensors file atomically (temporary file, fsync, rename)."""
+    """Write a safetensors file atomically (temporary file, fsync, rename); a failed write raises
+    WriteError naming the path and leaves the previous file as it was."""
     atomic_write(path, lambda tmp: save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()},
-                                             str(tmp), metadata={k: str(v) for k, v in metadata.items()}),
-                 error=CheckpointError)
+                                             str(tmp), metadata={k: str(v) for k, v in metadata.items()}))
 
 
 def load_tensors(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:

@@ -1,4 +1,4 @@
-"""Figures drawn from run outputs (matplotlib, Agg backend, PNG)."""
+"""Figures drawn from run outputs (matplotlib, Agg backend, PNG), written atomically."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from bail.files import atomic_write  # noqa: E402
 
 
 def plot_envelope(values: np.ndarray, returns: np.ndarray, clip: float | None, path: str | Path,
@@ -26,8 +28,7 @@ def plot_envelope(values: np.ndarray, returns: np.ndarray, clip: float | None, p
     ax.set_title(title)
     ax.legend(loc="upper left", markerscale=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]],
@@ -57,5 +58,12 @@ def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.nda
         ax.set_visible(False)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save(fig, path)
+
+
+def _save(fig, path: str | Path) -> None:
+    """Write ``fig`` atomically to ``path``, in the format its suffix names (PNG without one)."""
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format=Path(path).suffix.lstrip(".") or "png"))
+    finally:
+        plt.close(fig)

@@ -1,16 +1,29 @@
 """One training run: dataset → selection → behavioural cloning → evaluations → run directory.
 
-A run directory (DESIGN 5) holds ``config.json`` (written first, enough to reproduce the run with
-the dataset), ``metrics.csv`` (one row per evaluation; deterministic for a given seed),
-``timings.csv`` (wall-clock seconds per evaluation, kept apart so metrics stay reproducible),
-``state.safetensors`` (the training state after the last evaluation, for ``--resume``),
-``policy.safetensors`` (written last: its presence means the run finished) and, for
-envelope-based algorithms, ``envelope.json`` and ``envelope.png``. Every file is written
-atomically, metrics before state, so a run killed at any point resumes to the same result.
+A run directory (DESIGN 5) holds ``config.json`` (written as soon as the dataset has loaded,
+enough to reproduce the run with the dataset), ``metrics.csv`` (one row per evaluation;
+deterministic for a given seed), ``timings.csv`` (wall-clock seconds spent on the run up to each
+evaluation, kept apart so metrics stay reproducible), ``state.safetensors`` (the training state
+after the last evaluation), ``policy.safetensors`` (written last: its presence means the run
+finished) and, for envelope-based algorithms, ``envelope.json``, ``envelope.png`` and
+``selection.safetensors`` (the selected pairs, with a digest of the batch and settings they were
+selected from).
+
+Stopping and resuming: every file is written atomically, in the order config.json → envelope
+files → selection → per evaluation metrics, timings, state → policy, and ``--resume`` continues
+from the files a stopped run (killed, or failed to write: disk full) left. Killed while loading
+its dataset, a run has saved nothing: the same command, without ``--resume``, starts it again
+(``--resume`` says so). Killed during the envelope fit, it fits again; later, it reuses the saved
+selection and continues from the last saved state, so it ends with the metrics and parameters
+of an uninterrupted run. A start that fails on its inputs during the selection (too few rows, a
+bad option) removes the config.json it wrote: a failed start leaves no run directory. On
+resuming, ``timings.csv`` continues from the seconds saved with the last state (or with the
+selection); the time an interruption lost (work after the last save, reloading) is not counted.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -34,9 +47,10 @@ from bail.algos.bail import (
 from bail.algos.bcq import BCQConfig, BCQPolicy, bcq_program
 from bail.algos.progressive import ProgressiveConfig, progressive_program
 from bail.data import Batch, load_batch, validate_batch
+from bail.data.batch import KEYS
 from bail.envelope import EnvelopeConfig
 from bail.envs import env_spaces
-from bail.errors import CheckpointError, ConfigError
+from bail.errors import BailError, CheckpointError, ConfigError, WriteError
 from bail.evaluate import evaluate
 from bail.files import write_json, write_text
 from bail.imitation import BCConfig, bc_program
@@ -98,7 +112,8 @@ def read_config(out: Path) -> TrainConfig:
     try:
         return config_from_dict(json.loads((out / "config.json").read_text()))
     except FileNotFoundError:
-        raise CheckpointError(f"{out}: no config.json: not a run directory") from None
+        raise CheckpointError(f"{out}: no config.json, nothing to resume (a run stopped while loading its "
+                              "dataset saved nothing): run the same command again without --resume") from None
     except (OSError, ValueError) as e:
         raise CheckpointError(f"{out / 'config.json'}: unreadable ({e})") from None
 
@@ -162,8 +177,9 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
 
     Evaluates every ``eval_every`` updates when an environment is known; otherwise the run
     trains and saves the policy and reports that evaluation was skipped. With ``resume`` the
-    configuration comes from ``out/config.json`` and training continues from the last saved
-    state, ending with the same metrics and parameters as a run that was never interrupted.
+    configuration comes from ``out/config.json`` and the run continues from what it saved (see
+    the module docstring), ending with the same metrics and parameters as a run that was never
+    interrupted.
     """
     out = Path(out)
     if resume:
@@ -174,24 +190,32 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         raise ConfigError(f"unknown algorithm {config.algo!r}; choose from {', '.join(ALGOS)}")
     if config.updates < 1 or config.eval_every < 1 or config.eval_episodes < 1:
         raise ConfigError("--updates, --eval-every and --episodes must be positive")
-    batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
     start = time.perf_counter()
-    program, selected, envelope = _program(config, batch, low, high, progress)
-    digest = _data_digest(program.data)
-    if not resume:  # written once the inputs have proved usable, before any result
-        out.mkdir(parents=True, exist_ok=True)
+    batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
+    if not resume:  # the dataset has loaded: from here on a stopped run can be resumed
+        created = not out.exists()
         write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
                                          "resolved_dataset": config.dataset or str(shipped_batch_path()),
                                          "bail_version": bail.__version__})
-    if envelope is not None:
-        _write_envelope(out, envelope, selected, f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
+    title = f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)"
+    try:
+        program, selected, saved_seconds = _program(config, batch, low, high, progress, out, resume, start, title)
+    except BailError as e:
+        if not resume and not isinstance(e, WriteError):  # bad inputs: leave no run directory
+            (out / "config.json").unlink(missing_ok=True)
+            if created:
+                with contextlib.suppress(OSError):
+                    out.rmdir()
+        raise
     # Training needs only program.data (BAIL's selected rows are copies of their own): let the
-    # batch and the selection go before the training program compiles.
-    del batch, envelope
+    # batch go before the training program compiles.
+    del batch
     release_freed_memory()
+    digest = _data_digest(program.data)
 
     metric_fields = (*EVAL_FIELDS, *program.losses, "selected")
     state, metrics, timings = None, [], []
+    spent = time.perf_counter() - start if saved_seconds is None else saved_seconds
     if resume and (out / "state.safetensors").exists():
         tensors, meta = load_tensors(out / "state.safetensors")
         if meta.get("data_sha256") != digest:
@@ -204,6 +228,13 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         timings = _read_rows(out / "timings.csv", state.update)
         if len(metrics) != -(-state.update // config.eval_every):
             raise CheckpointError(f"{out / 'metrics.csv'}: rows do not match the saved state")
+        if timings:
+            try:
+                spent = float(timings[-1]["wall_time_s"])
+            except (KeyError, ValueError, TypeError):
+                raise CheckpointError(f"{out / 'timings.csv'}: unreadable") from None
+    # wall_time_s continues from the saved seconds: time lost to an interruption is not counted.
+    clock_zero = time.perf_counter() - spent
     bar = tqdm(total=config.updates, initial=state.update if state else 0,
                desc=f"{config.algo} updates", disable=not progress)
 
@@ -215,7 +246,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
                        normalized_mean=_fmt(res.normalized_mean), normalized_std=_fmt(res.normalized_std))
             bar.set_postfix(ret=f"{res.mean:.0f}")
         metrics.append({k: row.get(k, "") for k in metric_fields})
-        timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - start:.2f}"})
+        timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - clock_zero:.2f}"})
         write_text(out / "metrics.csv", _csv(metrics, metric_fields))
         write_text(out / "timings.csv", _csv(timings, ("update", "wall_time_s")))
         save_tensors(out / "state.safetensors", snapshot.tensors(), {"data_sha256": digest})
@@ -245,10 +276,11 @@ def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> Non
     plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 
 
-def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarray, progress: bool
-             ) -> tuple[Program, int, Selection | None]:
-    """The algorithm's training program, the number of pairs it imitates or learns from, and
-    the envelope-based selection that chose them (None for algorithms without one)."""
+def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarray, progress: bool,
+             out: Path, resume: bool, start: float, title: str) -> tuple[Program, int, float | None]:
+    """The algorithm's training program, the number of pairs it imitates or learns from, and the
+    seconds the run had spent when it saved the selection it reuses (None when none is reused:
+    no selection, or one made by this call)."""
     if config.algo == "bcq":
         return bcq_program(batch.observations, batch.actions, batch.rewards, batch.next_observations,
                            batch.terminals, low, high, config.bcq, seed=config.seed), len(batch), None
@@ -257,7 +289,42 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
         return progressive_program(batch.observations, batch.actions, G, low, high,
                                    config.selection.fraction, config.progressive,
                                    config.selection.envelope, config.bc), len(batch), None
-    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
-    program = bc_program(aligned_rows(batch.observations, sel.mask), aligned_rows(batch.actions, sel.mask),
+    mask, saved_seconds = _selection(config, batch, out, progress, resume, start, title)
+    program = bc_program(aligned_rows(batch.observations, mask), aligned_rows(batch.actions, mask),
                          low, high, config.bc)
-    return program, int(sel.mask.sum()), sel if sel.envelope is not None else None
+    return program, int(mask.sum()), saved_seconds
+
+
+def _selection(config: TrainConfig, batch: Batch, out: Path, progress: bool, resume: bool, start: float,
+               title: str) -> tuple[np.ndarray, float | None]:
+    """The mask of the pairs to imitate, and the seconds the run had spent when it saved it (None
+    when made by this call).
+
+    An envelope-based selection is saved, after ``envelope.json`` and ``envelope.png``, as
+    ``selection.safetensors`` with a digest of the batch and settings it was made from, so a
+    resumed run reuses it rather than fitting the envelope again.
+    """
+    path = out / "selection.safetensors"
+    if resume and path.exists():
+        tensors, meta = load_tensors(path)
+        mask = tensors.get("mask")
+        if meta.get("input_sha256") != _selection_digest(batch, config) or mask is None or mask.shape != (len(batch),):
+            raise CheckpointError(f"{path}: made from another dataset or configuration than this run's")
+        try:
+            return mask.astype(bool), float(meta["seconds"])
+        except (KeyError, ValueError):
+            raise CheckpointError(f"{path}: damaged selection (no seconds)") from None
+    sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
+    if sel.envelope is not None:
+        _write_envelope(out, sel, int(sel.mask.sum()), title)
+        save_tensors(path, {"mask": sel.mask}, {"input_sha256": _selection_digest(batch, config),
+                                                "seconds": repr(time.perf_counter() - start)})
+    return sel.mask, None
+
+
+def _selection_digest(batch: Batch, config: TrainConfig) -> str:
+    """SHA-256 of what a selection depends on: the batch's arrays, the algorithm, seed and
+    selection settings."""
+    settings = json.dumps({"algo": config.algo, "seed": config.seed, "selection": asdict(config.selection)},
+                          sort_keys=True)
+    return _data_digest((*(getattr(batch, k) for k in KEYS), np.frombuffer(settings.encode(), np.uint8)))

@@ -7,10 +7,12 @@ from its own checkpoint. Every backend runs the same :func:`bail.experiments.wor
 
 from __future__ import annotations
 
+import fcntl
 import json
 import multiprocessing
 import os
 from collections.abc import Callable
+from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,9 +21,11 @@ from bail.data import load_batch
 from bail.errors import BailError, ConfigError
 from bail.experiments.grid import CollectCell, Sweep, TrainCell
 from bail.experiments.worker import pin_to_core, run_cell
-from bail.files import json_default, write_json
+from bail.files import json_default, one_line, write_json
 
 BACKENDS = ("local", "ray")
+LOCK_FILE = "sweep.lock"  # held by the sweep running in a directory
+RAY_RETRIES = 3  # runs of a Ray task whose worker process died, after the first
 # Rough cost of a training cell relative to a BC-based one (one core: a BCQ update takes about
 # 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations).
 # The most expensive cells start first, so a long cell does not begin last while workers idle.
@@ -68,6 +72,38 @@ def _new_spec(sweep: Sweep, out: Path) -> dict | None:
     return None
 
 
+@contextmanager
+def sweep_lock(out: Path):
+    """Hold ``out/sweep.lock`` (an exclusive ``flock``, the file holding this process id) while
+    the block runs; raises ConfigError naming the directory and the holder's process id when
+    another sweep holds it. The kernel releases the lock of a process that died, so a stale
+    lock file is simply taken over; the file is removed on leaving the block."""
+    path = out / LOCK_FILE
+    out.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ConfigError(f"{out}: another sweep (process {holder}) is running in this directory; "
+                              "wait for it to finish or stop it") from None
+        try:  # the lock counts only if the file is still the one at path (not removed by its holder)
+            if os.path.samestat(os.fstat(fd), os.stat(path)):
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        os.unlink(path)  # while still holding it, so no one else can have taken it
+        os.close(fd)
+
+
 class _Inline:
     """Runs each cell in this process when it is submitted."""
 
@@ -112,7 +148,12 @@ class _Pool:
 
 
 class _Ray:
-    """One Ray task per cell on the cluster at ``address`` (None starts a local Ray instance)."""
+    """One Ray task per cell on the cluster at ``address`` (None starts a local Ray instance).
+
+    A task whose worker process dies (killed, out of memory, its node lost) is run again, up to
+    RAY_RETRIES times, and resumes from the checkpoint its cell left; a cell that still fails is
+    reported as failed, like any other.
+    """
 
     slots = 1 << 30  # Ray queues the tasks itself
 
@@ -128,7 +169,7 @@ class _Ray:
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
             except (ConnectionError, RuntimeError, ValueError) as e:
                 raise ConfigError(f"cannot connect to the Ray cluster at {address}: {e}") from None
-        self.task = ray.remote(num_cpus=1)(run_cell)
+        self.task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_cell)
         self.refs = {}
 
     def submit(self, cell):
@@ -136,7 +177,12 @@ class _Ray:
 
     def wait_one(self):
         (ref,), _ = self.ray.wait(list(self.refs), num_returns=1)
-        return self.refs.pop(ref), self.ray.get(ref)
+        cell = self.refs.pop(ref)
+        try:
+            return cell, self.ray.get(ref)
+        except self.ray.exceptions.RayError as e:  # the worker died on every try, or Ray failed
+            return cell, (False, f"Ray task failed after {RAY_RETRIES} retries: {type(e).__name__}: "
+                                 f"{one_line(e)}", 0.0)
 
     def close(self):
         pass
@@ -154,13 +200,21 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
     if workers < 1:
         raise ConfigError("--workers must be positive")
     out = Path(out)
-    spec = _new_spec(sweep, out)
+    _new_spec(sweep, out)  # a different sweep fails here, before any batch is read
     collected = {c.batch: c for c in sweep.collect}
     # Read every existing batch before writing anything: a missing or malformed one leaves no
     # sweep directory behind.
     infos = {name: batch_info(name, dataset) for name, dataset in sweep.batch_sources.items()
              if (name not in collected or collected[name].path.exists())
              and not batch_info_path(out, name).exists()}
+    with sweep_lock(out):
+        return _run_locked(sweep, out, backend, workers, address, log, infos)
+
+
+def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: str | None,
+                log: Callable[[str], None], infos: dict[str, dict]) -> SweepSummary:
+    """:func:`run_sweep` once it holds the sweep directory's lock."""
+    spec = _new_spec(sweep, out)  # again: another sweep may have finished in the directory meanwhile
     if spec is not None:
         write_json(out / "sweep.json", spec)
     for name, info in infos.items():
