@@ -56,15 +56,14 @@ def kill_after(cmd: list[str], delay: float) -> None:
         proc.wait()
 
 
-def finish(cmds: list[list[str]], done) -> int:
-    """Run the first command of ``cmds`` whose condition holds, until ``done()``; returns the
-    number of runs it took (at most 3)."""
-    for attempt in range(1, 4):
-        cmd = next(cmd for ok, cmd in cmds if ok())
-        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        if done():
-            return attempt
-    return 0
+def finish(cmds: list[tuple], done) -> int:
+    """Until ``done()`` (at most 3 times), run the first command of ``cmds`` (condition, command)
+    whose condition holds; returns the number of runs (0 when the killed run had finished)."""
+    runs = 0
+    while not done() and runs < 3:
+        subprocess.run(next(cmd for ok, cmd in cmds if ok()), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        runs += 1
+    return runs
 
 
 def train_stage(run: Path) -> str:
@@ -147,7 +146,7 @@ def soak_collect(root: Path, n: int, rng: np.random.Generator) -> int:
         delay = float(rng.uniform(0, seconds))
         kill_after(command(out), delay)
         stage = collect_stage(out)
-        runs = finish([(lambda: not out.exists(), command(out, "--resume"))], out.exists)
+        runs = finish([(lambda: True, command(out, "--resume"))], out.exists)
         same = same_batch(out, ref)
         identical += same
         print(f"collect {i + 1}/{n}: killed at {delay:.1f} s ({stage}); {runs} run(s) to finish; "

@@ -3,7 +3,6 @@ one line and leaves the previous files intact, written files have the usual mode
 directory is used by one sweep at a time, and a Ray cell whose worker dies is retried."""
 
 import errno
-import json
 import os
 import stat
 
@@ -14,7 +13,7 @@ import bail.algos.bail
 import bail.nets
 import bail.train
 from bail.cli import main
-from bail.data import load_batch, save_batch
+from bail.data import save_batch
 from bail.errors import CheckpointError, ConfigError
 from bail.experiments.grid import sweep_from_spec
 from bail.experiments.runner import LOCK_FILE, run_sweep, sweep_lock
@@ -28,7 +27,7 @@ ARGS = ["--updates", "40", "--eval-every", "20", "--episodes", "1", "--quiet"]
 
 
 class Killed(BaseException):
-    """Stands for SIGKILL: nothing catches it, no clean-up runs."""
+    """Stands for SIGKILL in-process: none of bail's error handlers catches it."""
 
 
 @pytest.fixture(scope="module")

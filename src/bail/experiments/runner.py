@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bail.data import load_batch
-from bail.errors import BailError, ConfigError
+from bail.errors import BailError, ConfigError, WriteError
 from bail.experiments.grid import CollectCell, Sweep, TrainCell
 from bail.experiments.worker import pin_to_core, run_cell
 from bail.files import json_default, one_line, write_json
@@ -79,25 +79,28 @@ def sweep_lock(out: Path):
     another sweep holds it. The kernel releases the lock of a process that died, so a stale
     lock file is simply taken over; the file is removed on leaving the block."""
     path = out / LOCK_FILE
-    out.mkdir(parents=True, exist_ok=True)
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
-            os.close(fd)
-            raise ConfigError(f"{out}: another sweep (process {holder}) is running in this directory; "
-                              "wait for it to finish or stop it") from None
-        try:  # the lock counts only if the file is still the one at path (not removed by its holder)
-            if os.path.samestat(os.fstat(fd), os.stat(path)):
-                break
-        except FileNotFoundError:
-            pass
-        os.close(fd)
     try:
+        out.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise ConfigError(f"{out}: another sweep (process {holder}) is running in this directory; "
+                                  "wait for it to finish or stop it") from None
+            try:  # the lock counts only if the file is still the one at path (not removed by its holder)
+                if os.path.samestat(os.fstat(fd), os.stat(path)):
+                    break
+            except FileNotFoundError:
+                pass
+            os.close(fd)
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
+    except OSError as e:  # a read-only directory, a file system without locks
+        raise WriteError(f"{path}: cannot take the sweep lock ({one_line(e)})") from e
+    try:
         yield
     finally:
         os.unlink(path)  # while still holding it, so no one else can have taken it
@@ -181,8 +184,7 @@ class _Ray:
         try:
             return cell, self.ray.get(ref)
         except self.ray.exceptions.RayError as e:  # the worker died on every try, or Ray failed
-            return cell, (False, f"Ray task failed after {RAY_RETRIES} retries: {type(e).__name__}: "
-                                 f"{one_line(e)}", 0.0)
+            return cell, (False, f"Ray: {type(e).__name__}: {one_line(e)}", 0.0)
 
     def close(self):
         pass
