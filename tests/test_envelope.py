@@ -134,5 +134,68 @@ def test_envelope_stats_hand_computed():
     from bail.envelope import envelope_stats
     V = np.array([1.0, 2.0, -1.0, 5.0])
     G = np.array([1.5, 1.0, -2.0, 3.0])  # one point above V; gaps -0.5, 1, 1, 2
-    assert envelope_stats(V, G, None) == {"fraction_above": 0.25, "mean_gap": 0.875, "nonpositive_values": 1}
+    assert envelope_stats(V, G, None) == {"fraction_above": 0.25, "fraction_at_or_below": 0.75,
+                                          "mean_gap": 0.875, "nonpositive_values": 1}
     assert envelope_stats(V, G, 0.0)["nonpositive_values"] == 4
+
+
+def test_fit_schedule_hand_computed():
+    from bail.envelope import EnvelopeConfig, fit_schedule
+    cfg = EnvelopeConfig()
+    # 1 M points: 800 k training points / 1000 = 800 updates an epoch; 50 epochs, patience 4, every epoch
+    assert fit_schedule(cfg, 800) == (40_000, 3_200, 1)
+    # 20 k points: 16 updates an epoch, validated every 800 // 16 = 50 epochs (800 updates)
+    assert fit_schedule(cfg, 16) == (40_000, 3_200, 50)
+    assert fit_schedule(cfg, 2) == (40_000, 3_200, 400)
+    assert fit_schedule(cfg, 3000) == (40_000, 3_200, 1)  # epochs longer than val_every: every epoch
+    assert fit_schedule(EnvelopeConfig(val_every=100), 30) == (40_000, 3_200, 3)
+    # the authors' epoch counting, at any size
+    assert fit_schedule(EnvelopeConfig(max_epochs=50, patience=4), 16) == (800, 64, 1)
+    assert fit_schedule(EnvelopeConfig(max_epochs=7), 16) == (112, 64, 1)
+    from bail.errors import ConfigError
+    for bad in ({"max_updates": 0}, {"patience_updates": -1}, {"val_every": 0}, {"max_epochs": 0, "patience": 2}):
+        with pytest.raises(ConfigError):
+            fit_schedule(EnvelopeConfig(**bad), 16)
+
+
+def stops_here(history, budget, patience, epoch_updates):
+    """The stopping rule from its definition, one check at a time: index of the check the fit
+    stops after (the budget is spent, or `patience` updates have passed since the best check)."""
+    best_loss, best_update = math.inf, 0
+    for i, h in enumerate(history):
+        if h["val_loss"] < best_loss:
+            best_loss, best_update = h["val_loss"], h["updates"]
+        elif h["updates"] - best_update >= patience:
+            return i
+        if h["updates"] >= budget:
+            return i
+    return None
+
+
+@pytest.mark.parametrize("kw", [dict(max_updates=300, patience_updates=60, val_every=20),
+                                dict(max_updates=150, patience_updates=1000, val_every=45),
+                                dict(max_epochs=12, patience=2)])
+def test_fit_counts_its_budget_and_patience_in_updates(kw):
+    obs, G = make_data(4, m=500)  # 400 training points, minibatch 40: 10 updates an epoch
+    env = fit_envelope(obs, G, seed=0, batch_size=40, lr=3e-2, **kw)
+    E = 10
+    every = max(1, kw.get("val_every", 800) // E) * E if "max_epochs" not in kw else E
+    budget = kw["max_updates"] if "max_updates" in kw else kw["max_epochs"] * E
+    patience = kw["patience_updates"] if "patience_updates" in kw else kw["patience"] * E
+    ups = [h["updates"] for h in env.history]
+    assert ups == [min(every * (i + 1), -(-budget // E) * E) for i in range(len(ups))]
+    assert [h["epoch"] for h in env.history] == [u // E for u in ups]
+    assert stops_here(env.history, budget, patience, E) == len(ups) - 1
+    losses = [h["val_loss"] for h in env.history]
+    assert env.best_update == ups[int(np.argmin(losses))] and env.best_epoch == env.best_update // E
+    assert env.val_loss == min(losses)
+
+
+def test_update_counting_is_the_epoch_counting_where_an_epoch_is_val_every_updates():
+    # the 1 M-point case in miniature: 10 updates an epoch = val_every, so 50 epochs with a
+    # patience of 4 are 500 and 40 updates, and both fits are the same bit for bit
+    obs, G = make_data(5, m=500)
+    a = fit_envelope(obs, G, seed=2, batch_size=40, lr=3e-2, max_updates=500, patience_updates=40, val_every=10)
+    b = fit_envelope(obs, G, seed=2, batch_size=40, lr=3e-2, max_epochs=50, patience=4)
+    np.testing.assert_array_equal(a.fitted_values, b.fitted_values)
+    assert a.history == [dict(h, seconds=a.history[i]["seconds"]) for i, h in enumerate(b.history)]

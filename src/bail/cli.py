@@ -99,10 +99,14 @@ def cmd_envelope(args) -> None:
     env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip)
     V = env.fitted_values
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
-    print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
+    last = env.history[-1] if env.history else {"epoch": 0, "updates": 0}
+    print(f"fitted on {len(batch)} transitions: best at update {env.best_update} (epoch {env.best_epoch}) "
+          f"of {last['updates']} ({last['epoch']} epochs)")
     stats = envelope_stats(V, G, env.clip)
+    print(f"tightness: mean V − G {stats['mean_gap']:.3f}; fraction at or below the envelope (G ≤ V) "
+          f"{stats['fraction_at_or_below']:.4f}")
     print(f"fraction of points above the envelope (G > V): {stats['fraction_above']:.4f}; "
-          f"mean V − G: {stats['mean_gap']:.3f}; points with min(V, C) ≤ 0: {stats['nonpositive_values']}")
+          f"points with min(V, C) ≤ 0: {stats['nonpositive_values']}")
     print("clipping value C: " + ("off" if env.clip is None else f"{env.clip:.3f}"))
     print(f"plot: {args.out}")
 

@@ -30,8 +30,19 @@ class EnvelopeConfig:
     weight_decay: float = 2e-2  # L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
     batch_size: int = 1000  # our choice: the paper gives none (the authors' code uses 800)
     holdout: float = 0.2  # validation fraction for early stopping (§4.1); the fraction is our choice
-    max_epochs: int = 50  # authors' code
-    patience: int = 4  # epochs without a better validation loss before stopping, authors' code
+    # The fit's budget and patience are counted in Adam updates (issue 13): the authors' code counts
+    # 50 epochs with a patience of 4 epochs, which on the paper's 1 M-point batches (800 k training
+    # points, minibatch 1000: 800 updates an epoch) is 40 000 updates and 3 200 updates. Counted in
+    # epochs, a 20 k-point batch (16 updates an epoch) would stop after ~50 updates on a transient
+    # minimum of the validation loss, far above the returns. See fit_envelope for the schedule.
+    max_updates: int = 40_000  # at most this many updates: the authors' 50 epochs × 800 at 1 M points
+    patience_updates: int = 3_200  # stop after this many updates without a better validation loss:
+    # the authors' 4 epochs × 800 at 1 M points
+    val_every: int = 800  # updates between validation checks, rounded down to whole epochs (at
+    # least one epoch): once an epoch at 1 M points, as in the authors' code; our choice elsewhere
+    max_epochs: int | None = None  # set (or set patience) to count in epochs as the authors' code does
+    # (default there 50), validating every epoch: the paper's behaviour at any size (ablation)
+    patience: int | None = None  # epochs without a better validation loss, with max_epochs (default 4)
     out_scale: float = 3e-3  # small-initialised output layer, our choice (not in the paper)
     normalize_states: bool = False  # optional state standardisation (not in the paper)
     clip: bool = True  # appendix B.3
@@ -47,8 +58,11 @@ class Envelope:
     obs_std: np.ndarray
     clip: float | None
     config: EnvelopeConfig
-    history: list[dict[str, float]]  # per epoch: train and validation loss, wall seconds
-    best_epoch: int
+    history: list[dict[str, float]]  # per validation check: epochs and updates done, mean train
+    # loss since the last check, validation loss, wall seconds
+    best_epoch: int  # epochs done at the check with the lowest validation loss (0: the initial network)
+    best_update: int  # updates done at that check
+    val_loss: float  # the lowest validation loss (that of the returned parameters)
     fitted_values: np.ndarray | None = field(default=None, repr=False)  # V(s) of the fit's observations
 
     def values(self, observations: np.ndarray) -> np.ndarray:
@@ -71,13 +85,16 @@ class Envelope:
 def envelope_stats(values: np.ndarray, returns: np.ndarray, clip: float | None) -> dict[str, float | int]:
     """How the envelope sits on the returns, as ``bail envelope`` prints and ``envelope.json`` stores:
     ``fraction_above``, the fraction of points above the unclipped envelope (G > V; eq. (3) with
-    a finite K leaves a few); ``mean_gap``, the mean of V − G (how tightly it hugs them); and
+    a finite K leaves a few), and ``fraction_at_or_below`` = 1 − fraction_above (G ≤ V);
+    ``mean_gap``, the mean of V − G (the fit's tightness: how closely it hugs them); and
     ``nonpositive_values``, the number of points with min(V, C) ≤ 0, where the selection measures
     the gap relative to |V| (``bail.selection.border_score``)."""
     V = np.asarray(values, np.float64)
     G = np.asarray(returns, np.float64)
     clipped = V if clip is None else np.minimum(V, clip)
-    return {"fraction_above": float(np.mean(G > V)), "mean_gap": float(np.mean(V - G)),
+    above = float(np.mean(G > V))
+    return {"fraction_above": above, "fraction_at_or_below": float(np.mean(G <= V)),
+            "mean_gap": float(np.mean(V - G)),
             "nonpositive_values": int(np.count_nonzero(clipped <= 0))}
 
 
@@ -155,8 +172,9 @@ def permutation(key: jax.Array, n: int) -> np.ndarray:
 @partial(jax.jit, static_argnames="cfg")
 def _epoch(params: Params, opt_state, batches: jax.Array, x: jax.Array, g: jax.Array,
            cfg: EnvelopeConfig):
-    """One pass over the minibatches (rows of ``batches``, indices into x and g) as a lax.scan;
-    returns the new parameters and optimiser state and the mean train loss."""
+    """One update per minibatch (rows of ``batches``, indices into x and g: the epochs between two
+    validation checks) as a lax.scan; returns the new parameters and optimiser state and the mean
+    train loss."""
     opt = envelope_optimizer(cfg)
 
     def step(carry, idx):
@@ -182,12 +200,38 @@ def _val_loss(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, wei
     return total / weights.sum()
 
 
+def fit_schedule(cfg: EnvelopeConfig, updates_per_epoch: int) -> tuple[int, int, int]:
+    """The fit's (budget, patience) in updates and the epochs between validation checks.
+
+    With E = ⌊training points / minibatch⌋ updates an epoch, the fit validates every
+    k = max(1, ⌊val_every / E⌋) epochs, runs until ``max_updates`` updates are done (the last
+    check's stretch shortened to the whole epochs needed, so the budget is exceeded by less than
+    an epoch) and stops once ``patience_updates`` updates have passed without a better
+    validation loss. At 1 M points E = 800: k = 1, 50 epochs and a patience of 4 epochs, the
+    authors' schedule, so those fits are the epoch-counted ones bit for bit. With ``max_epochs`` or
+    ``patience`` set the fit counts epochs as the authors' code does at every size: k = 1, budget
+    max_epochs·E (default 50), patience patience·E (default 4).
+    """
+    E = updates_per_epoch
+    if cfg.max_epochs is not None or cfg.patience is not None:
+        epochs = 50 if cfg.max_epochs is None else cfg.max_epochs
+        patience = 4 if cfg.patience is None else cfg.patience
+        if epochs < 1 or patience < 1:
+            raise ConfigError(f"max_epochs and patience must be positive, got {epochs} and {patience}")
+        return epochs * E, patience * E, 1
+    if cfg.max_updates < 1 or cfg.patience_updates < 1 or cfg.val_every < 1:
+        raise ConfigError("max_updates, patience_updates and val_every must be positive, got "
+                          f"{cfg.max_updates}, {cfg.patience_updates} and {cfg.val_every}")
+    return cfg.max_updates, cfg.patience_updates, max(1, cfg.val_every // E)
+
+
 def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, progress: bool = False,
                  config: EnvelopeConfig | None = None, **overrides) -> Envelope:
     """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.1).
 
-    Returns the Envelope with the parameters of the epoch with the lowest validation loss (a
-    restored copy, not the last epoch's), its values on ``observations`` (``fitted_values``) and
+    The schedule (budget, patience, validation checks) is :func:`fit_schedule`'s. Returns the
+    Envelope with the parameters of the check with the lowest validation loss (a restored copy,
+    not the last one's), its values on ``observations`` (``fitted_values``) and
     the clipping value C of appendix B.3 computed on all points when ``clip`` is on.
     ``overrides`` replace fields of ``config`` (default EnvelopeConfig()).
     """
@@ -219,28 +263,35 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     key, init_key = jax.random.split(key)
     params = init_envelope(init_key, obs.shape[1], cfg)
     opt_state = envelope_optimizer(cfg).init(params)
+    budget, patience, per_check = fit_schedule(cfg, n_batches)
 
-    best_params, best_loss, best_epoch, history = params, float(_val_loss(params, *val_data, cfg.K)), 0, []
-    bar = tqdm(range(1, cfg.max_epochs + 1), desc="envelope", disable=not progress, leave=False)
-    for ep in bar:
+    best_params, best_loss, history = params, float(_val_loss(params, *val_data, cfg.K)), []
+    best_epoch = best_update = epoch = done = 0
+    bar = tqdm(total=budget, desc="envelope", disable=not progress, leave=False)
+    while done < budget:
         tic = time.perf_counter()
-        key, k = jax.random.split(key)
-        batches = aligned_empty((n_batches, bs), np.int32)
-        np.take(train_idx, permutation(k, len(train_idx))[: n_batches * bs], out=batches.reshape(-1))
+        epochs = min(per_check, -(-(budget - done) // n_batches))
+        batches = aligned_empty((epochs * n_batches, bs), np.int32)
+        for e in range(epochs):  # one permutation per epoch, as the authors' epochs
+            key, k = jax.random.split(key)
+            np.take(train_idx, permutation(k, len(train_idx))[: n_batches * bs],
+                    out=batches[e * n_batches:(e + 1) * n_batches].reshape(-1))
         params, opt_state, train_loss = _epoch(params, opt_state, to_device(batches, np.int32), x, g, cfg)
         vl = float(_val_loss(params, *val_data, cfg.K))
         del batches
         release_freed_memory()  # the shuffle's temporaries
-        history.append({"epoch": ep, "train_loss": float(train_loss), "val_loss": vl,
+        epoch, done = epoch + epochs, done + epochs * n_batches
+        history.append({"epoch": epoch, "updates": done, "train_loss": float(train_loss), "val_loss": vl,
                         "seconds": time.perf_counter() - tic})
+        bar.update(epochs * n_batches)
         bar.set_postfix(val_loss=f"{vl:.4g}")
         if vl < best_loss:
-            best_params, best_loss, best_epoch = params, vl, ep
-        elif ep - best_epoch >= cfg.patience:
+            best_params, best_loss, best_epoch, best_update = params, vl, epoch, done
+        elif done - best_update >= patience:
             break
     bar.close()
 
-    envelope = Envelope(to_numpy(best_params), mean, std, None, cfg, history, best_epoch)
+    envelope = Envelope(to_numpy(best_params), mean, std, None, cfg, history, best_epoch, best_update, best_loss)
     envelope.fitted_values = envelope.values(obs)
     if cfg.clip:
         envelope.clip = clip_value(envelope.fitted_values, G, clip_window(len(G), cfg.clip_window))

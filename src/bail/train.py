@@ -241,7 +241,8 @@ def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> Non
     """``envelope.json`` (clipping value, epochs, ``envelope_stats``) and the Figure-1 ``envelope.png``."""
     env = sel.envelope
     write_json(out / "envelope.json", {
-        "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
+        "clip": env.clip, "best_epoch": env.best_epoch, "best_update": env.best_update,
+        "val_loss": env.val_loss, "history": env.history,
         **envelope_stats(sel.values, sel.returns, env.clip), "selected": selected})
     plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 

@@ -1,0 +1,59 @@
+"""The envelope fit's budget counted in epochs (the authors' code) against updates (issue 13, item 1).
+
+    python bench/envelope_budget.py            # the toy batch of issue 13
+    python bench/envelope_budget.py --shipped  # and the shipped Hopper batch (180 k transitions)
+
+Toy batch: S ~ U(-1, 1)^4, G = 50 + 30 sin(2 S_0) + 20 S_1² − |N(0, 8)|, 20 k points; the true
+mean gap E|N(0, 8)| = 8·√(2/π) ≈ 6.38. Prints the fit's tightness (mean V − G, fraction of points
+at or below V), where it stopped and its wall time (only meaningful on an otherwise idle machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from bail.envelope import envelope_stats, fit_envelope
+
+SCHEDULES = {"epochs (authors': 50, patience 4)": dict(max_epochs=50, patience=4),
+             "updates (default: 40 000, patience 3 200)": {}}
+
+
+def toy(m=20_000, seed=0):
+    rng = np.random.default_rng(seed)
+    S = rng.uniform(-1, 1, (m, 4)).astype(np.float32)
+    return S, 50 + 30 * np.sin(2 * S[:, 0]) + 20 * S[:, 1] ** 2 - np.abs(rng.normal(0, 8, m))
+
+
+def report(name, obs, G):
+    for schedule, kw in SCHEDULES.items():
+        tic = time.perf_counter()
+        env = fit_envelope(obs, G, seed=0, **kw)
+        s = envelope_stats(env.fitted_values, G, env.clip)
+        last = env.history[-1]
+        print(f"{name} | {schedule}: mean V − G {s['mean_gap']:.2f}, G ≤ V {s['fraction_at_or_below']:.4f}, "
+              f"best at update {env.best_update} of {last['updates']} ({last['epoch']} epochs), "
+              f"C = {env.clip:.2f}, {time.perf_counter() - tic:.0f} s", flush=True)
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--shipped", action="store_true")
+    args = p.parse_args()
+    print(f"toy: true mean gap {8 * math.sqrt(2 / math.pi):.2f}; a constant at max G gives", end=" ")
+    S, G = toy()
+    print(f"{np.mean(G.max() - G):.2f}")
+    report("toy 20 k", S, G)
+    if args.shipped:
+        from bail.algos.bail import SelectionConfig, batch_returns
+        from bail.data import load_batch
+        from bail.train import shipped_batch_path
+        b = load_batch(shipped_batch_path())
+        report("shipped 180 k", b.observations, batch_returns(b, SelectionConfig()))
+
+
+if __name__ == "__main__":
+    main()
