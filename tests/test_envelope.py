@@ -199,3 +199,72 @@ def test_update_counting_is_the_epoch_counting_where_an_epoch_is_val_every_updat
     b = fit_envelope(obs, G, seed=2, batch_size=40, lr=3e-2, max_epochs=50, patience=4)
     np.testing.assert_array_equal(a.fitted_values, b.fitted_values)
     assert a.history == [dict(h, seconds=a.history[i]["seconds"]) for i, h in enumerate(b.history)]
+
+
+def brute_combine(values, rule, val_losses):
+    """The ensemble rules from their definitions, point by point."""
+    n, m = len(values), len(values[0])
+    if rule == "best":
+        best = min(range(n), key=lambda k: (val_losses[k], k))
+        return [values[best][i] for i in range(m)]
+    if rule == "min":
+        return [min(values[k][i] for k in range(n)) for i in range(m)]
+    return [sum(values[k][i] for k in range(n)) / n for i in range(m)]
+
+
+@pytest.mark.parametrize("rule", ["mean", "min", "best"])
+@pytest.mark.parametrize("seed", range(5))
+def test_combine_matches_brute_force(rule, seed):
+    from bail.envelope import combine
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 6)), int(rng.integers(1, 50))
+    values = rng.normal(size=(n, m))
+    losses = rng.choice([0.5, 1.0, 2.0], size=n)  # ties: the first member with the lowest loss
+    np.testing.assert_allclose(combine(values, rule, losses), brute_combine(values.tolist(), rule, losses.tolist()),
+                               rtol=1e-12)
+
+
+SMALL = dict(hidden=(32, 32), batch_size=50, lr=1e-2, max_updates=120, patience_updates=1000, val_every=24)
+
+
+@pytest.mark.parametrize("rule", ["mean", "min", "best"])
+def test_ensemble_is_its_members_fitted_apart_and_combined(rule):
+    from bail.envelope import EnvelopeConfig, EnvelopeEnsemble, _fit
+    obs, G = make_data(6, m=300)
+    ens = fit_envelope(obs, G, seed=4, ensemble=3, ensemble_rule=rule, **SMALL)
+    assert isinstance(ens, EnvelopeEnsemble) and len(ens.members) == 3
+    cfg = EnvelopeConfig(ensemble=3, ensemble_rule=rule, **SMALL)
+    for k, member in enumerate(ens.members):
+        alone = _fit(obs, G, 4, False, cfg, [k])  # member k's streams, the single-network program
+        np.testing.assert_allclose(member.fitted_values, alone.fitted_values, atol=2e-3)  # vmap rounding
+        np.testing.assert_allclose([h["val_loss"] for h in member.history],
+                                   [h["val_loss"] for h in alone.history], rtol=1e-3)
+        assert member.best_update == alone.best_update
+    # member 0 is the plain fit of the seed; the members differ (initialisation and split)
+    np.testing.assert_array_equal(_fit(obs, G, 4, False, cfg, [0]).fitted_values,
+                                  fit_envelope(obs, G, seed=4, **SMALL).fitted_values)
+    assert not np.allclose(ens.members[0].fitted_values, ens.members[1].fitted_values)
+    V = brute_combine([m.fitted_values.tolist() for m in ens.members], rule, [m.val_loss for m in ens.members])
+    np.testing.assert_allclose(ens.fitted_values, V, rtol=1e-12)
+    np.testing.assert_allclose(ens.values(obs), V, rtol=1e-12)
+    # clipping applies to the combined V
+    assert ens.clip == brute_clip(ens.fitted_values, G, clip_window(len(G)))
+    assert np.all(ens.clipped_values(obs) == np.minimum(ens.values(obs), ens.clip))
+    assert ens.chosen == (int(np.argmin([m.val_loss for m in ens.members])) if rule == "best" else None)
+
+
+def test_ensemble_members_stop_on_their_own():
+    obs, G = make_data(7, m=500)
+    ens = fit_envelope(obs, G, seed=0, ensemble=4, batch_size=40, lr=3e-2, max_updates=600,
+                       patience_updates=30, val_every=10)
+    for m in ens.members:
+        assert stops_here(m.history, 600, 30, 10) == len(m.history) - 1
+        assert m.best_update == m.history[int(np.argmin([h["val_loss"] for h in m.history]))]["updates"]
+
+
+@pytest.mark.parametrize("bad", [dict(ensemble=0), dict(ensemble=-2), dict(ensemble_rule="median")])
+def test_bad_ensemble_settings_are_config_errors(bad):
+    from bail.errors import ConfigError
+    obs, G = make_data(0, m=100)
+    with pytest.raises(ConfigError):
+        fit_envelope(obs, G, **bad)

@@ -67,7 +67,8 @@ def cmd_train(args) -> None:
     from bail.train import TrainConfig, train
 
     selection = SelectionConfig(fraction=args.fraction, augment=args.augment,
-                                envelope=replace(EnvelopeConfig(), clip=not args.no_clip))
+                                envelope=replace(EnvelopeConfig(), clip=not args.no_clip, ensemble=args.ensemble,
+                                                 ensemble_rule=args.ensemble_rule))
     config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
                          eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
                          clip_actions=args.clip_actions, selection=selection)
@@ -96,12 +97,19 @@ def cmd_envelope(args) -> None:
 
     batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
     G = batch_returns(batch, SelectionConfig(augment=args.augment))
-    env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip)
+    env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip,
+                       ensemble=args.ensemble, ensemble_rule=args.ensemble_rule)
     V = env.fitted_values
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
-    last = env.history[-1] if env.history else {"epoch": 0, "updates": 0}
-    print(f"fitted on {len(batch)} transitions: best at update {env.best_update} (epoch {env.best_epoch}) "
-          f"of {last['updates']} ({last['epoch']} epochs)")
+    members = getattr(env, "members", [env])
+    if len(members) > 1:
+        chosen = "" if env.chosen is None else f" (the best: member {env.chosen})"
+        print(f"ensemble of {len(members)} envelopes combined by {env.rule}{chosen}")
+    for k, m in enumerate(members):
+        last = m.history[-1] if m.history else {"epoch": 0, "updates": 0}
+        who = f"member {k}: " if len(members) > 1 else ""
+        print(f"{who}fitted on {len(batch)} transitions: best at update {m.best_update} (epoch {m.best_epoch}) "
+              f"of {last['updates']} ({last['epoch']} epochs), validation loss {m.val_loss:.4g}")
     stats = envelope_stats(V, G, env.clip)
     print(f"tightness: mean V − G {stats['mean_gap']:.3f}; fraction at or below the envelope (G ≤ V) "
           f"{stats['fraction_at_or_below']:.4f}")
@@ -189,6 +197,15 @@ def cmd_export(args) -> None:
           f"load it with --dataset minari:{args.minari}")
 
 
+def _envelope_arguments(p: argparse.ArgumentParser) -> None:
+    from bail.envelope import ENSEMBLE_RULES
+
+    p.add_argument("--ensemble", type=_positive, default=1,
+                   help="fit N envelopes (initialisations, hold-out splits) and combine them (default 1: the paper's)")
+    p.add_argument("--ensemble-rule", choices=list(ENSEMBLE_RULES), default="mean",
+                   help="how an ensemble's envelopes combine: pointwise mean or min, or the best validation loss")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from bail import __version__
     from bail.train import ALGOS
@@ -208,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fraction", type=_fraction, default=0.25, help="selected fraction p (default 0.25)")
     t.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
     t.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
+    _envelope_arguments(t)
     t.add_argument("--clip-actions", action="store_true", help="clip out-of-bound actions instead of failing")
     t.add_argument("--out", help="run directory (default runs/<dataset>-<algo>-s<seed>)")
     t.add_argument("--resume", action="store_true",
@@ -221,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default="envelope.png", help="plot file (PNG)")
     e.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
     e.add_argument("--no-clip", action="store_true")
+    _envelope_arguments(e)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_envelope)

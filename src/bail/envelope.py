@@ -20,6 +20,7 @@ from bail.nets import Params, device_states, init_mlp, mlp, mlp_numpy, to_numpy
 
 VAL_CHUNK = 8192  # rows per validation-loss chunk
 VALUE_CHUNK = 8192  # rows per chunk of Envelope.values
+ENSEMBLE_RULES = ("mean", "min", "best")
 
 
 @dataclass(frozen=True)
@@ -46,11 +47,29 @@ class EnvelopeConfig:
     out_scale: float = 3e-3  # small-initialised output layer, our choice (not in the paper)
     normalize_states: bool = False  # optional state standardisation (not in the paper)
     clip: bool = True  # appendix B.3
+    ensemble: int = 1  # N envelopes fitted together from different initialisations and hold-out
+    # splits and combined by ensemble_rule (paper §6, first avenue); 1 = the paper's single envelope
+    ensemble_rule: str = "mean"  # how N > 1 envelopes combine: mean | min (pointwise) | best (the
+    # member with the lowest validation loss: §6's "heuristic to pick the upper envelope"); our choice
     clip_window: int = 10_000  # appendix B.3's W on 1 M points; W = min(clip_window, ⌈m/100⌉) is our scaling
 
 
+class _Clipped:
+    """min(V, C) for envelopes with ``values`` and ``clip``."""
+
+    clip: float | None
+
+    def clipped(self, values: np.ndarray) -> np.ndarray:
+        """min(V, C) of already computed values (V itself when clipping is off)."""
+        return values if self.clip is None else np.minimum(values, self.clip)
+
+    def clipped_values(self, observations: np.ndarray) -> np.ndarray:
+        """min(V(s), C): the values BAIL selects with."""
+        return self.clipped(self.values(observations))
+
+
 @dataclass
-class Envelope:
+class Envelope(_Clipped):
     """A fitted upper envelope. ``values`` is the unclipped V; ``clip`` is C (None when off)."""
 
     layers: list[dict[str, np.ndarray]]
@@ -73,13 +92,50 @@ class Envelope:
             out[i:i + VALUE_CHUNK] = mlp_numpy(self.layers, chunk)[:, 0]
         return out
 
-    def clipped(self, values: np.ndarray) -> np.ndarray:
-        """min(V, C) of already computed values (V itself when clipping is off)."""
-        return values if self.clip is None else np.minimum(values, self.clip)
+    def summary(self) -> dict:
+        """Where the fit stopped, as ``envelope.json`` stores it."""
+        return {"best_epoch": self.best_epoch, "best_update": self.best_update, "val_loss": self.val_loss,
+                "history": self.history}
 
-    def clipped_values(self, observations: np.ndarray) -> np.ndarray:
-        """min(V(s), C): the values BAIL selects with."""
-        return self.clipped(self.values(observations))
+
+def combine(values: np.ndarray, rule: str, val_losses) -> np.ndarray:
+    """The ensemble's V from its members' V (rows of ``values``, shape (N, m)) by ``rule``:
+    ``mean`` (pointwise), ``min`` (pointwise: the lowest of the members, the tightest of them
+    where every member lies above a point) or ``best`` (the member with the lowest validation
+    loss, the first on ties)."""
+    if rule == "mean":
+        return values.mean(axis=0)
+    if rule == "min":
+        return values.min(axis=0)
+    if rule == "best":
+        return values[int(np.argmin(val_losses))]
+    raise ConfigError(f"unknown ensemble rule {rule!r}; choose from {', '.join(ENSEMBLE_RULES)}")
+
+
+@dataclass
+class EnvelopeEnsemble(_Clipped):
+    """N fitted envelopes (paper §6, first avenue) combined by ``rule`` (:func:`combine`);
+    ``values`` is the combined, unclipped V and ``clip`` the C of appendix B.3 computed on it."""
+
+    members: list[Envelope]
+    rule: str
+    clip: float | None
+    config: EnvelopeConfig
+    fitted_values: np.ndarray | None = field(default=None, repr=False)  # combined V of the fit's observations
+
+    @property
+    def chosen(self) -> int | None:
+        """The member the ``best`` rule takes (lowest validation loss); None for the other rules."""
+        return int(np.argmin([m.val_loss for m in self.members])) if self.rule == "best" else None
+
+    def values(self, observations: np.ndarray) -> np.ndarray:
+        if self.rule == "best":
+            return self.members[self.chosen].values(observations)
+        return combine(np.stack([m.values(observations) for m in self.members]), self.rule, None)
+
+    def summary(self) -> dict:
+        return {"ensemble": len(self.members), "ensemble_rule": self.rule, "chosen_member": self.chosen,
+                "members": [m.summary() for m in self.members]}
 
 
 def envelope_stats(values: np.ndarray, returns: np.ndarray, clip: float | None) -> dict[str, float | int]:
@@ -169,8 +225,7 @@ def permutation(key: jax.Array, n: int) -> np.ndarray:
 
 # Module-level jitted steps with the config static: repeated fits of same-shaped data reuse the
 # compiled programs. The data are arguments, not closed-over constants, which XLA would copy.
-@partial(jax.jit, static_argnames="cfg")
-def _epoch(params: Params, opt_state, batches: jax.Array, x: jax.Array, g: jax.Array,
+def _epoch_impl(params: Params, opt_state, batches: jax.Array, x: jax.Array, g: jax.Array,
            cfg: EnvelopeConfig):
     """One update per minibatch (rows of ``batches``, indices into x and g: the epochs between two
     validation checks) as a lax.scan; returns the new parameters and optimiser state and the mean
@@ -187,8 +242,18 @@ def _epoch(params: Params, opt_state, batches: jax.Array, x: jax.Array, g: jax.A
     return params, opt_state, losses.mean()
 
 
-@partial(jax.jit, static_argnames="K")
-def _val_loss(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, weights: jax.Array,
+_epoch = jax.jit(_epoch_impl, static_argnames="cfg")
+
+
+@partial(jax.jit, static_argnames="cfg")
+def _epoch_members(params: Params, opt_state, batches: jax.Array, x: jax.Array, g: jax.Array,
+                   cfg: EnvelopeConfig):
+    """``_epoch`` for an ensemble: the members' parameters, optimiser states and minibatches
+    stacked on a leading axis, one vmapped program over the shared data."""
+    return jax.vmap(lambda p, o, b: _epoch_impl(p, o, b, x, g, cfg))(params, opt_state, batches)
+
+
+def _val_loss_impl(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, weights: jax.Array,
               K: float) -> jax.Array:
     """The loss of eq. (3) over the hold-out rows ``chunks`` (padding weighted 0), chunk by chunk."""
     def chunk(total, xs):
@@ -198,6 +263,16 @@ def _val_loss(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, wei
 
     total, _ = jax.lax.scan(chunk, jnp.float32(0.0), (chunks, weights))
     return total / weights.sum()
+
+
+_val_loss = jax.jit(_val_loss_impl, static_argnames="K")
+
+
+@partial(jax.jit, static_argnames="K")
+def _val_loss_members(params: Params, x: jax.Array, g: jax.Array, chunks: jax.Array, weights: jax.Array,
+                      K: float) -> jax.Array:
+    """``_val_loss`` of each member on its own hold-out rows (``chunks`` stacked on a leading axis)."""
+    return jax.vmap(lambda p, c: _val_loss_impl(p, x, g, c, weights, K))(params, chunks)
 
 
 def fit_schedule(cfg: EnvelopeConfig, updates_per_epoch: int) -> tuple[int, int, int]:
@@ -225,8 +300,17 @@ def fit_schedule(cfg: EnvelopeConfig, updates_per_epoch: int) -> tuple[int, int,
     return cfg.max_updates, cfg.patience_updates, max(1, cfg.val_every // E)
 
 
+def member_streams(seed: int, member: int) -> tuple[np.random.Generator, jax.Array]:
+    """The random streams of ensemble member ``member``: the generator of its hold-out split and
+    the PRNG key of its initialisation and shuffles. Member 0 has the single fit's (``seed``), so
+    an ensemble of one is the paper's fit; the others fold their index into the seed (our choice)."""
+    if member == 0:
+        return np.random.default_rng(seed), jax.random.PRNGKey(seed)
+    return np.random.default_rng([seed, member]), jax.random.fold_in(jax.random.PRNGKey(seed), member)
+
+
 def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, progress: bool = False,
-                 config: EnvelopeConfig | None = None, **overrides) -> Envelope:
+                 config: EnvelopeConfig | None = None, **overrides) -> Envelope | EnvelopeEnsemble:
     """Fit V(s) ≥ G by the K-penalty regression of eq. (3) with early stopping (paper §4.1).
 
     The schedule (budget, patience, validation checks) is :func:`fit_schedule`'s. Returns the
@@ -234,65 +318,131 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     not the last one's), its values on ``observations`` (``fitted_values``) and
     the clipping value C of appendix B.3 computed on all points when ``clip`` is on.
     ``overrides`` replace fields of ``config`` (default EnvelopeConfig()).
+
+    With ``ensemble`` = N > 1 (paper §6, first avenue) N such fits run as one vmapped program,
+    member k with the hold-out split and initialisation of :func:`member_streams` (seed, k) and
+    its own early stopping (a member that has stopped keeps its best parameters while the others
+    go on; its later updates are computed and discarded). Returns an :class:`EnvelopeEnsemble`
+    whose V combines the members' by ``ensemble_rule``; C is computed on the combined V. Each
+    member is the fit a single-network run with its streams would give, up to float rounding.
     """
     try:
         cfg = replace(config or EnvelopeConfig(), **overrides)
     except TypeError as e:
         raise ConfigError(f"unknown envelope option: {e}") from None
+    if not isinstance(cfg.ensemble, int) or cfg.ensemble < 1:
+        raise ConfigError(f"the ensemble needs at least one envelope, got {cfg.ensemble!r}")
+    if cfg.ensemble_rule not in ENSEMBLE_RULES:
+        raise ConfigError(f"unknown ensemble rule {cfg.ensemble_rule!r}; choose from {', '.join(ENSEMBLE_RULES)}")
+    return _fit(observations, returns, seed, progress, cfg, list(range(cfg.ensemble)))
+
+
+def _fit(observations: np.ndarray, returns: np.ndarray, seed: int, progress: bool, cfg: EnvelopeConfig,
+         member_ids: list[int]) -> Envelope | EnvelopeEnsemble:
+    """fit_envelope with the members ``member_ids`` (their :func:`member_streams`): one member
+    runs the single-network programs, several the vmapped ones."""
     obs = np.asarray(observations, np.float32)
     G = np.asarray(returns, np.float64)
     if len(obs) != len(G) or len(G) < 2:
         raise ConfigError(f"need at least 2 observations and one return per observation, got {len(obs)} and {len(G)}")
+    N = len(member_ids)
     # One device array of the data (on CPU the batch's own memory, unless standardised);
     # minibatches and validation chunks are gathered from it by index.
     x, mean, std = device_states(obs, cfg.normalize_states)
     g = to_device(G, np.float32)
-    rng = np.random.default_rng(seed)
-    train_idx, val_idx = _split(G, cfg.holdout, rng)
-    if len(val_idx) == 0:
-        val_idx = train_idx  # too few points to hold any out: validate on the training set
-    bs = min(cfg.batch_size, len(train_idx))
-    n_batches = len(train_idx) // bs
+    splits, keys, inits = [], [], []
+    for k in member_ids:
+        rng, key = member_streams(seed, k)
+        train_idx, val_idx = _split(G, cfg.holdout, rng)
+        if len(val_idx) == 0:
+            val_idx = train_idx  # too few points to hold any out: validate on the training set
+        splits.append((train_idx, val_idx))
+        key, init_key = jax.random.split(key)
+        keys.append(key)
+        inits.append(init_envelope(init_key, obs.shape[1], cfg))
+    n_train, n_val = len(splits[0][0]), len(splits[0][1])  # the same for every member
+    bs = min(cfg.batch_size, n_train)
+    n_batches = n_train // bs
     # Validation in fixed chunks (padding weighted 0) bounds the activations' memory.
-    n_chunks = math.ceil(len(val_idx) / VAL_CHUNK)
-    pad = n_chunks * VAL_CHUNK - len(val_idx)
-    val_data = (x, g, to_device(np.r_[val_idx, np.zeros(pad, np.int32)].reshape(n_chunks, -1), np.int32),
-                to_device(np.r_[np.ones(len(val_idx)), np.zeros(pad)].reshape(n_chunks, -1), np.float32))
+    n_chunks = math.ceil(n_val / VAL_CHUNK)
+    pad = n_chunks * VAL_CHUNK - n_val
+    chunks = np.stack([np.r_[val, np.zeros(pad, np.int32)].reshape(n_chunks, -1) for _, val in splits])
+    weights = to_device(np.r_[np.ones(n_val), np.zeros(pad)].reshape(n_chunks, -1), np.float32)
+    opt = envelope_optimizer(cfg)
+    if N == 1:  # the paper's fit: the single-network programs
+        params = inits[0]
+        val_data = (x, g, to_device(chunks[0], np.int32), weights)
 
-    key = jax.random.PRNGKey(seed)
-    key, init_key = jax.random.split(key)
-    params = init_envelope(init_key, obs.shape[1], cfg)
-    opt_state = envelope_optimizer(cfg).init(params)
+        def train(params, opt_state, batches):
+            params, opt_state, loss = _epoch(params, opt_state, to_device(batches[0], np.int32), x, g, cfg)
+            return params, opt_state, [float(loss)]
+
+        def validate(params):
+            return [float(_val_loss(params, *val_data, cfg.K))]
+
+        def member(params, k):
+            return params
+    else:
+        params = jax.tree.map(lambda *a: jnp.stack(a), *inits)
+        val_data = (x, g, to_device(chunks, np.int32), weights)
+
+        def train(params, opt_state, batches):
+            params, opt_state, loss = _epoch_members(params, opt_state, to_device(batches, np.int32), x, g, cfg)
+            return params, opt_state, np.asarray(loss).tolist()
+
+        def validate(params):
+            return np.asarray(_val_loss_members(params, *val_data, cfg.K)).tolist()
+
+        def member(params, k):
+            return jax.tree.map(lambda a: a[k], params)
+    opt_state = (opt.init(params) if N == 1 else jax.vmap(opt.init)(params))
     budget, patience, per_check = fit_schedule(cfg, n_batches)
 
-    best_params, best_loss, history = params, float(_val_loss(params, *val_data, cfg.K)), []
-    best_epoch = best_update = epoch = done = 0
+    losses = validate(params)
+    best = [{"params": to_numpy(member(params, k)), "loss": losses[k], "epoch": 0, "update": 0}
+            for k in range(N)]
+    history: list[list[dict]] = [[] for _ in range(N)]
+    active = [True] * N
+    epoch = done = 0
     bar = tqdm(total=budget, desc="envelope", disable=not progress, leave=False)
-    while done < budget:
+    while done < budget and any(active):
         tic = time.perf_counter()
         epochs = min(per_check, -(-(budget - done) // n_batches))
-        batches = aligned_empty((epochs * n_batches, bs), np.int32)
-        for e in range(epochs):  # one permutation per epoch, as the authors' epochs
-            key, k = jax.random.split(key)
-            np.take(train_idx, permutation(k, len(train_idx))[: n_batches * bs],
-                    out=batches[e * n_batches:(e + 1) * n_batches].reshape(-1))
-        params, opt_state, train_loss = _epoch(params, opt_state, to_device(batches, np.int32), x, g, cfg)
-        vl = float(_val_loss(params, *val_data, cfg.K))
+        batches = aligned_empty((N, epochs * n_batches, bs), np.int32)
+        for k, (train_idx, _) in enumerate(splits):
+            for e in range(epochs):  # one permutation per epoch, as the authors' epochs
+                keys[k], sub = jax.random.split(keys[k])
+                np.take(train_idx, permutation(sub, n_train)[: n_batches * bs],
+                        out=batches[k, e * n_batches:(e + 1) * n_batches].reshape(-1))
+        params, opt_state, train_losses = train(params, opt_state, batches)
+        losses = validate(params)
         del batches
         release_freed_memory()  # the shuffle's temporaries
         epoch, done = epoch + epochs, done + epochs * n_batches
-        history.append({"epoch": epoch, "updates": done, "train_loss": float(train_loss), "val_loss": vl,
-                        "seconds": time.perf_counter() - tic})
+        seconds = time.perf_counter() - tic
+        for k in range(N):
+            if not active[k]:
+                continue
+            history[k].append({"epoch": epoch, "updates": done, "train_loss": train_losses[k],
+                               "val_loss": losses[k], "seconds": seconds})
+            if losses[k] < best[k]["loss"]:
+                best[k] = {"params": to_numpy(member(params, k)), "loss": losses[k], "epoch": epoch, "update": done}
+            elif done - best[k]["update"] >= patience:
+                active[k] = False
         bar.update(epochs * n_batches)
-        bar.set_postfix(val_loss=f"{vl:.4g}")
-        if vl < best_loss:
-            best_params, best_loss, best_epoch, best_update = params, vl, epoch, done
-        elif done - best_update >= patience:
-            break
+        bar.set_postfix(val_loss=f"{min(losses):.4g}")
     bar.close()
 
-    envelope = Envelope(to_numpy(best_params), mean, std, None, cfg, history, best_epoch, best_update, best_loss)
-    envelope.fitted_values = envelope.values(obs)
+    members = [Envelope(b["params"], mean, std, None, cfg, h, b["epoch"], b["update"], b["loss"])
+               for b, h in zip(best, history)]
+    for m in members:
+        m.fitted_values = m.values(obs)
+    if N == 1:
+        envelope = members[0]
+    else:
+        envelope = EnvelopeEnsemble(members, cfg.ensemble_rule, None, cfg)
+        envelope.fitted_values = combine(np.stack([m.fitted_values for m in members]), cfg.ensemble_rule,
+                                         [m.val_loss for m in members])
     if cfg.clip:
         envelope.clip = clip_value(envelope.fitted_values, G, clip_window(len(G), cfg.clip_window))
     release_freed_memory()  # the fit's device buffers and the clipping pass's sort

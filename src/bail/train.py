@@ -238,11 +238,11 @@ def _data_digest(data: tuple) -> str:
 
 
 def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> None:
-    """``envelope.json`` (clipping value, epochs, ``envelope_stats``) and the Figure-1 ``envelope.png``."""
+    """``envelope.json`` (clipping value, where the fit stopped (per member for an ensemble),
+    ``envelope_stats``: the fit's tightness) and the Figure-1 ``envelope.png``."""
     env = sel.envelope
     write_json(out / "envelope.json", {
-        "clip": env.clip, "best_epoch": env.best_epoch, "best_update": env.best_update,
-        "val_loss": env.val_loss, "history": env.history,
+        "clip": env.clip, **env.summary(),
         **envelope_stats(sel.values, sel.returns, env.clip), "selected": selected})
     plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 
@@ -255,6 +255,8 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
         return bcq_program(batch.observations, batch.actions, batch.rewards, batch.next_observations,
                            batch.terminals, low, high, config.bcq, seed=config.seed), len(batch), None
     if config.algo == "progressive":
+        if config.selection.envelope.ensemble != 1:
+            raise ConfigError("--ensemble applies to the selections with a fitted envelope, not to progressive")
         G = batch_returns(batch, config.selection)
         return progressive_program(batch.observations, batch.actions, G, low, high,
                                    config.selection.fraction, config.progressive,
