@@ -40,3 +40,15 @@ def closeness(g: float, v: float) -> float:
     if v == 0:
         return math.inf if g > 0 else (1.0 if g == 0 else -math.inf)
     return 1.0 - (v - g) / abs(v)
+
+
+@pytest.fixture
+def fast_envelope(monkeypatch):
+    """A small, short envelope fit as the default where the CLI builds its EnvelopeConfig, so
+    that end-to-end tests on tiny data stay fast (the default budget is 40 000 updates)."""
+    from functools import partial
+
+    import bail.envelope
+    monkeypatch.setattr(bail.envelope, "EnvelopeConfig",
+                        partial(bail.envelope.EnvelopeConfig, hidden=(32, 32), max_updates=60,
+                                patience_updates=40, val_every=20))

@@ -66,7 +66,8 @@ def cmd_train(args) -> None:
     from bail.envelope import EnvelopeConfig
     from bail.train import TrainConfig, train
 
-    selection = SelectionConfig(fraction=args.fraction, augment=args.augment,
+    selection = SelectionConfig(fraction=args.fraction, augment=args.augment, weight_beta=args.weight_beta,
+                                weight_fraction=args.weight_fraction,
                                 envelope=replace(EnvelopeConfig(), clip=not args.no_clip, ensemble=args.ensemble,
                                                  ensemble_rule=args.ensemble_rule))
     config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
@@ -197,6 +198,23 @@ def cmd_export(args) -> None:
           f"load it with --dataset minari:{args.minari}")
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _weight_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weight-beta", type=_positive_float, default=None,
+                   help="bail-weighted: β of the weights exp(min(G/V - 1, 0)/β) (default: set by --weight-fraction)")
+    p.add_argument("--weight-fraction", type=_fraction, default=None,
+                   help="bail-weighted: the weights' target effective fraction of the batch (default: --fraction)")
+
+
 def _envelope_arguments(p: argparse.ArgumentParser) -> None:
     from bail.envelope import ENSEMBLE_RULES
 
@@ -226,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
     t.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
     _envelope_arguments(t)
+    _weight_arguments(t)
     t.add_argument("--clip-actions", action="store_true", help="clip out-of-bound actions instead of failing")
     t.add_argument("--out", help="run directory (default runs/<dataset>-<algo>-s<seed>)")
     t.add_argument("--resume", action="store_true",

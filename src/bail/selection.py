@@ -73,3 +73,79 @@ def select(method: str, returns=None, values=None, fraction: float = 0.25, rewar
     else:
         mask[:] = True
     return mask
+
+
+# Weighted imitation (paper §6, third avenue: "assign weights to the state-action pairs when
+# training with imitation learning"), DESIGN 4.4.
+BETA_BRACKET = (1e-12, 1e12)  # the range searched for β; its ends stand for the limits β → 0 and β → ∞
+
+
+def imitation_weights(score: np.ndarray, beta: float) -> np.ndarray:
+    """Per-pair weights w_i = exp(min(s_i − 1, 0)/β) of the scores s = :func:`border_score`, float64.
+
+    Derivation. BAIL's eq. (4) keeps pair i when s_i > x, a weight 1[s_i > x] that is a step in
+    the relative gap below the envelope, d_i = 1 − s_i ((V − G)/V for V > 0, where s = G/V; the
+    same relative gap for V ≤ 0, as :func:`border_score` measures it). Softening the step into
+    an exponential in the gap, w_i ∝ exp(−d_i/β) = exp((G_i/V_i − 1)/β), keeps the order of eq.
+    (4) (a pair nearer the envelope never weighs less) and gives every pair a say that decays
+    with its gap at the scale β: the exponentiated-advantage weights of advantage-weighted
+    regression, with the return's shortfall measured relative to V as eq. (4) measures it.
+    Capped: pairs above the envelope (d_i < 0; eq. (3) with a finite K leaves a few, and
+    s = +∞ where V = 0 < G) get the weight of a pair on it, 1, as eq. (4) keeps them like any
+    pair near the envelope, so no handful of them can dominate; hence w_i = exp(−max(d_i, 0)/β)
+    ∈ [0, 1]. s = −∞ (V = 0 > G) weighs 0. β = ∞ gives every finite score the weight 1 (plain
+    BC). The weights are normalised where they are used (:func:`normalised_weights`).
+    """
+    if not beta > 0:
+        raise ConfigError(f"the weights' temperature β must be positive, got {beta}")
+    d = 1.0 - np.asarray(score, np.float64)
+    if np.isinf(beta):
+        return np.where(np.isfinite(d) | (d < 0), 1.0, 0.0)
+    with np.errstate(invalid="ignore"):
+        return np.exp(-np.maximum(d, 0.0) / beta)
+
+
+def normalised_weights(weights: np.ndarray) -> np.ndarray:
+    """w / Σw: the probabilities with which bail-weighted draws its minibatch rows."""
+    w = np.asarray(weights, np.float64)
+    total = w.sum()
+    if not total > 0:
+        raise ConfigError("every pair has weight 0: nothing to imitate")
+    return w / total
+
+
+def effective_fraction(weights: np.ndarray, m: int | None = None) -> float:
+    """Kish's effective sample size (Σw)²/Σw² as a fraction of m (default: len(weights)).
+
+    Weights 1 on k pairs and 0 elsewhere give k/m: BAIL's hard selection of a fraction p has
+    effective fraction p, which is what makes p comparable with a weighted selection."""
+    w = np.asarray(weights, np.float64)
+    sq = float(np.dot(w, w))
+    return 0.0 if sq == 0 else float(w.sum()) ** 2 / sq / (len(w) if m is None else m)
+
+
+def beta_for_fraction(score: np.ndarray, fraction: float, m: int | None = None) -> float:
+    """The β at which :func:`imitation_weights` has effective fraction ``fraction`` of m pairs.
+
+    The effective size of w = exp(−max(d, 0)/β) grows with β (the Rényi-2 entropy of a Gibbs
+    distribution does not decrease with its temperature) from #{d ≤ 0} as β → 0 (the pairs on or
+    above the envelope) to #{d finite} as β → ∞ (uniform weights), so bisection in log β finds it
+    to a relative 1e-12. A target at or below the lower limit gives the bracket's lowest β
+    (the pairs on or above the envelope), one at or above the upper limit β = ∞ (uniform).
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ConfigError(f"the weights' effective fraction must be in (0, 1], got {fraction}")
+    score = np.asarray(score, np.float64)
+    lo, hi = BETA_BRACKET
+
+    def gap(beta: float) -> float:
+        return effective_fraction(imitation_weights(score, beta), m) - fraction
+
+    if gap(hi) < 0:
+        return math.inf
+    if gap(lo) >= 0:
+        return lo
+    while hi / lo > 1 + 1e-12:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if gap(mid) < 0 else (lo, mid)
+    return hi

@@ -44,6 +44,7 @@ from bail.loop import Program, TrainState, run_program
 from bail.memory import aligned_rows, release_freed_memory
 from bail.nets import Policy, load_tensors, save_tensors
 from bail.plots import plot_envelope
+from bail.selection import effective_fraction
 
 SHIPPED_BATCH = "hopper_ddpg_sigma0.5.h5"
 ALGOS = (*SELECTION_OF, "bcq", "progressive")
@@ -243,6 +244,8 @@ def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> Non
     env = sel.envelope
     write_json(out / "envelope.json", {
         "clip": env.clip, **env.summary(),
+        **({} if sel.weights is None else {"weight_beta": sel.beta,
+                                            "effective_fraction": effective_fraction(sel.weights)}),
         **envelope_stats(sel.values, sel.returns, env.clip), "selected": selected})
     plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 
@@ -263,5 +266,5 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
                                    config.selection.envelope, config.bc), len(batch), None
     sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
     program = bc_program(aligned_rows(batch.observations, sel.mask), aligned_rows(batch.actions, sel.mask),
-                         low, high, config.bc)
+                         low, high, config.bc, None if sel.weights is None else sel.weights[sel.mask])
     return program, int(sel.mask.sum()), sel if sel.envelope is not None else None

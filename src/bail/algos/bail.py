@@ -12,13 +12,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from bail.data import Batch
+from bail.errors import ConfigError
 from bail.envelope import Envelope, EnvelopeConfig, fit_envelope
 from bail.memory import release_freed_memory
 from bail.returns import mc_returns
-from bail.selection import select
+from bail.selection import (
+    beta_for_fraction,
+    border_score,
+    imitation_weights,
+    normalised_weights,
+    select,
+)
 
 # Command-line algorithm name → selection rule (DESIGN 4.4).
-SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "highest", "recent": "recent"}
+SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "highest", "recent": "recent",
+                "bail-weighted": "weighted"}
 
 
 @dataclass(frozen=True)
@@ -29,6 +37,11 @@ class SelectionConfig:
     horizon: int = 1000  # H, where the augmented sum stops (§4.1: "when the discounting reduces the
     # contribution of the rewards to a negligible amount"; 1000 terms, 0.99¹⁰⁰⁰ ≈ 4e-5, is our choice)
     td_x: float = 0.96  # x of BAIL-TD, eq. (5), paper Table 3
+    # bail-weighted (paper §6, third avenue; bail.selection.imitation_weights):
+    weight_beta: float | None = None  # β of the weights exp(min(G/V − 1, 0)/β); None: set from weight_fraction
+    weight_fraction: float | None = None  # target effective fraction (Σw)²/(m·Σw²) that sets β; None: p
+    # (fraction), so that p keeps its meaning: as many effective pairs as BAIL imitates; our choice
+    weight_pool: float = 1.0  # imitate the top weight_pool of the pairs by G/V, weighted (1: all pairs); our choice
     envelope: EnvelopeConfig = EnvelopeConfig()
 
 
@@ -40,6 +53,8 @@ class Selection:
     returns: np.ndarray  # (m,) float64, G of eq. (1)
     envelope: Envelope | None  # None for selections that need no envelope
     values: np.ndarray | None  # (m,) unclipped V(s_i)
+    weights: np.ndarray | None = None  # (m,) bail-weighted's sampling probabilities (0 outside the mask)
+    beta: float | None = None  # the β of those weights
 
 
 def batch_returns(batch: Batch, cfg: SelectionConfig) -> np.ndarray:
@@ -52,19 +67,45 @@ def batch_returns(batch: Batch, cfg: SelectionConfig) -> np.ndarray:
                       next_observations=batch.next_observations)
 
 
+def pair_weights(score: np.ndarray, cfg: SelectionConfig) -> tuple[np.ndarray, float]:
+    """bail-weighted's sampling probabilities over the batch and their β (paper §6, third avenue).
+
+    The pool is the top ``weight_pool`` of the pairs by the score (all of them by default);
+    within it the weights are :func:`bail.selection.imitation_weights`, normalised to sum 1,
+    with β = ``weight_beta`` or else the β at which their effective fraction of the whole batch
+    is ``weight_fraction`` (default p): :func:`bail.selection.beta_for_fraction`.
+    """
+    if cfg.weight_beta is not None and not cfg.weight_beta > 0:
+        raise ConfigError(f"--weight-beta must be positive, got {cfg.weight_beta}")
+    if not 0.0 < cfg.weight_pool <= 1.0:
+        raise ConfigError(f"weight_pool must be in (0, 1], got {cfg.weight_pool}")
+    target = cfg.fraction if cfg.weight_fraction is None else cfg.weight_fraction
+    if not 0.0 < target <= 1.0:
+        raise ConfigError(f"--weight-fraction must be in (0, 1], got {target}")
+    pool = select("highest", returns=score, fraction=cfg.weight_pool)  # the top ⌈pool·m⌉ by score
+    beta = cfg.weight_beta if cfg.weight_beta is not None else beta_for_fraction(score[pool], target, len(score))
+    weights = np.zeros(len(score))
+    weights[pool] = normalised_weights(imitation_weights(score[pool], beta))
+    return weights, beta
+
+
 def select_pairs(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConfig(), seed: int = 0,
                  progress: bool = False) -> Selection:
     """Steps 1–3 of Algorithm 1 for ``algo`` in SELECTION_OF; returns the selection mask."""
     rule = SELECTION_OF[algo]
     G = batch_returns(batch, cfg)
     release_freed_memory()  # the returns' temporaries, before the envelope fit's peak
-    if rule not in ("border", "td"):
+    if rule not in ("border", "td", "weighted"):
         return Selection(select(rule, returns=G, fraction=cfg.fraction), G, None, None)
     # Step 2: the upper envelope of eq. (3), fitted with early stopping, clipped by appendix B.3.
     envelope = fit_envelope(batch.observations, G, seed=seed, progress=progress, config=cfg.envelope)
     V = envelope.fitted_values
     V_clipped = envelope.clipped(V)
-    # Step 3: keep the pairs near the envelope, eq. (4) or (5).
+    # Step 3: keep the pairs near the envelope, eq. (4) or (5), or weigh them by closeness.
+    if rule == "weighted":
+        weights, beta = pair_weights(border_score(G, V_clipped), cfg)
+        release_freed_memory()
+        return Selection(weights > 0, G, envelope, V, weights, beta)
     if rule == "border":
         mask = select("border", returns=G, values=V_clipped, fraction=cfg.fraction)
     else:
