@@ -90,6 +90,34 @@ def cmd_train(args) -> None:
               f"over {episodes} episodes{norm}")
 
 
+def cmd_select(args) -> None:
+    from bail.algos.bail import SelectionConfig
+    from bail.data import save_batch
+    from bail.data.minari_io import export_minari
+    from bail.envelope import EnvelopeConfig
+    from bail.selected import selected_batch
+    from bail.train import prepare_batch, shipped_batch_path
+
+    source = args.dataset or str(shipped_batch_path())
+    batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
+    if env_id is not None:
+        batch.attrs["env_id"] = env_id
+    cfg = SelectionConfig(fraction=args.fraction, augment=args.augment, weight_beta=args.weight_beta,
+                          weight_fraction=args.weight_fraction,
+                          envelope=replace(EnvelopeConfig(), clip=not args.no_clip, ensemble=args.ensemble,
+                                           ensemble_rule=args.ensemble_rule))
+    rows, extra = selected_batch(batch, args.algo, cfg, seed=args.seed, progress=not args.quiet, source=source)
+    if args.minari:
+        export_minari(rows, args.minari, env_id=args.env, step_infos=extra)
+        where, load = f"local Minari dataset {args.minari}", f"minari:{args.minari}"
+    else:
+        save_batch(rows, args.out, extra=extra)
+        where, load = args.out, args.out
+    print(f"selected {len(rows)} of the batch's {len(batch)} state-action pairs ({args.algo}); wrote {where} "
+          f"with {', '.join(extra)}")
+    print(f"imitate them with: bail train --dataset {load} --algo bc --seed {args.seed}")
+
+
 def cmd_envelope(args) -> None:
     from bail.algos.bail import SelectionConfig, batch_returns
     from bail.envelope import envelope_stats, fit_envelope
@@ -262,6 +290,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_envelope)
+
+    from bail.selected import SELECT_ALGOS
+
+    s = sub.add_parser("select", help="write the selected best actions as a dataset (D4RL HDF5 or Minari)")
+    s.add_argument("--dataset", help="batch file (.h5/.npz) or minari:<id>; default: the shipped Hopper batch")
+    s.add_argument("--env", help="Gymnasium env id to check the data against (default: the dataset's)")
+    s.add_argument("--algo", default="bail", choices=list(SELECT_ALGOS))
+    s.add_argument("--fraction", type=_fraction, default=0.25, help="selected fraction p (default 0.25)")
+    s.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
+    s.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
+    _envelope_arguments(s)
+    _weight_arguments(s)
+    s.add_argument("--seed", type=int, default=0, help="the envelope fit's seed (as bail train --seed)")
+    where = s.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", help="output file: .h5/.hdf5 (D4RL layout) or .npz")
+    where.add_argument("--minari", help="new local Minari dataset id, e.g. bail/hopper-selected-v0")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_select)
 
     v = sub.add_parser("evaluate", help="roll out a saved policy")
     v.add_argument("--policy", required=True, help="run directory or policy.safetensors")

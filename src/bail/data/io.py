@@ -46,24 +46,31 @@ def load_batch(source: str | Path) -> Batch:
     return validate_batch(reader(path), source=str(path))
 
 
-def save_batch(batch: Batch, path: str | Path, compression: str | None = "gzip") -> None:
+def save_batch(batch: Batch, path: str | Path, compression: str | None = "gzip",
+               extra: dict[str, np.ndarray] | None = None) -> None:
     """Validate ``batch`` and write it atomically to ``path`` (.h5/.hdf5 or .npz).
 
     HDF5 files get one dataset per D4RL key (``compression`` with the shuffle filter; ``None``
     for none) and ``batch.attrs`` as attributes (dicts, lists and None as JSON strings).
     npz files hold the same keys plus the metadata as JSON in a 0-d string array
-    ``attrs_json``; ``compression=None`` writes them uncompressed. Returns nothing.
+    ``attrs_json``; ``compression=None`` writes them uncompressed. ``extra`` arrays (one row per
+    transition, names other than the D4RL keys) are written beside them; ``load_batch`` ignores
+    them. Returns nothing.
     """
     path = Path(path)
     writer = _by_suffix(path, {HDF5_SUFFIXES: _write_hdf5, (".npz",): _write_npz})
     if compression not in (None, "gzip", "lzf"):
         raise ConfigError(f"unknown compression {compression!r} (expected 'gzip', 'lzf' or None)")
     batch = validate_batch(batch, source=str(path))
+    extra = {k: np.asarray(v) for k, v in (extra or {}).items()}
+    for key, arr in extra.items():
+        if key in KEYS or key == NPZ_ATTRS_KEY or len(arr) != len(batch):
+            raise ConfigError(f"extra array {key!r}: needs a name of its own and {len(batch)} rows")
     try:
         attrs = {k: _encode_attr(v) for k, v in batch.attrs.items()}
     except TypeError as e:
         raise DatasetError(f"{path}: metadata is not JSON-serialisable ({one_line(e)})") from e
-    atomic_write(path, lambda tmp: writer(batch, attrs, tmp, compression), error=DatasetError)
+    atomic_write(path, lambda tmp: writer(batch, attrs, tmp, compression, extra), error=DatasetError)
 
 
 def _by_suffix(path: Path, table: dict[tuple[str, ...], Callable]) -> Callable:
@@ -78,16 +85,20 @@ def _by_suffix(path: Path, table: dict[tuple[str, ...], Callable]) -> Callable:
 
 
 
-def _write_hdf5(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None) -> None:
+def _write_hdf5(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None,
+                extra: dict[str, np.ndarray]) -> None:
     opts = {"compression": compression, "shuffle": True} if compression else {}
     with h5py.File(tmp, "w") as f:
         for key in KEYS:
             f.create_dataset(key, data=getattr(batch, key), **opts)
+        for key, arr in extra.items():
+            f.create_dataset(key, data=arr, **opts)
         f.attrs.update(attrs)
 
 
-def _write_npz(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None) -> None:
-    arrays = {key: getattr(batch, key) for key in KEYS}
+def _write_npz(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None,
+               extra: dict[str, np.ndarray]) -> None:
+    arrays = {key: getattr(batch, key) for key in KEYS} | extra
     arrays[NPZ_ATTRS_KEY] = np.array(json.dumps(batch.attrs, default=json_default))
     with open(tmp, "wb") as f:  # a file object, so numpy does not append ".npz" to the name
         (np.savez_compressed if compression else np.savez)(f, **arrays)

@@ -80,8 +80,13 @@ def read_minari(dataset_id: str) -> dict[str, Any]:
     return raw
 
 
-def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> None:
+def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None,
+                  step_infos: dict[str, np.ndarray] | None = None) -> None:
     """Write ``batch`` as a new local Minari dataset ``dataset_id``; returns nothing.
+
+    ``step_infos`` (arrays with one row per transition) go into each episode's ``infos``, which
+    Minari aligns with the observations: entry t is step t's, and the entry of the episode's
+    final observation is padding (NaN for floats, −1 for integers).
 
     The flat arrays are split into episodes at ``batch.episode_ends()``; an episode's
     observations are those of its steps plus its final next_observation. An end that carries
@@ -141,7 +146,8 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> N
                 observations=np.concatenate([batch.observations[steps],
                                              batch.next_observations[e:e + 1]]),
                 actions=batch.actions[steps], rewards=batch.rewards[steps],
-                terminations=batch.terminals[steps].copy(), truncations=truncations))
+                terminations=batch.terminals[steps].copy(), truncations=truncations,
+                infos={key: _padded(np.asarray(arr)[steps]) for key, arr in (step_infos or {}).items()} or None))
 
         try:
             with warnings.catch_warnings():  # minari nags about every optional metadata field
@@ -160,6 +166,11 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> N
     finally:
         if env is not None:
             env.close()
+
+
+def _padded(a: np.ndarray) -> np.ndarray:
+    """``a`` with one padding row at the end (NaN for floats, −1 otherwise)."""
+    return np.concatenate([a, np.full((1, *a.shape[1:]), np.nan if a.dtype.kind == "f" else -1, a.dtype)])
 
 
 def _make_env(explicit: str | None, from_attrs: str | None) -> Any:
