@@ -5,9 +5,8 @@ import json
 import h5py
 import numpy as np
 import pytest
-from safetensors.numpy import load_file
-
 from conftest import closeness, hopper_like_batch
+from safetensors.numpy import load_file
 from test_cli import FAST, run_ok, run_user_error
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")

@@ -6,14 +6,19 @@ import math
 import jax
 import numpy as np
 import pytest
-
-from bail.algos.bail import SelectionConfig, pair_weights
-from bail.imitation import BCConfig, bc_program, draw_rows, sampling_counts
-from bail.loop import run_program
-from bail.selection import beta_for_fraction, border_score, effective_fraction, imitation_weights
-
 from conftest import closeness
 from test_cli import FAST, run_ok, run_user_error
+
+from bail.algos.bail import SelectionConfig, pair_weights
+from bail.errors import ConfigError
+from bail.imitation import BCConfig, bc_program, draw_rows, sampling_counts
+from bail.loop import run_program
+from bail.selection import (
+    beta_for_fraction,
+    border_score,
+    effective_fraction,
+    imitation_weights,
+)
 
 
 def brute_weight(g, v, beta):
@@ -80,9 +85,9 @@ def test_beta_limits():
     assert beta_for_fraction(score, 0.75) == math.inf  # the upper limit, reached as β → ∞
     assert beta_for_fraction(score, 0.7) < math.inf
     assert beta_for_fraction(score, 0.1) == 1e-12  # below the one pair on the envelope: the limit β → 0
-    with pytest.raises(Exception, match="effective fraction"):
+    with pytest.raises(ConfigError, match="effective fraction"):
         beta_for_fraction(score, 0.0)
-    with pytest.raises(Exception, match="positive"):
+    with pytest.raises(ConfigError, match="positive"):
         imitation_weights(score, 0.0)
 
 
@@ -99,7 +104,7 @@ def test_pair_weights_pool_normalised(pool):
     w2, beta2 = pair_weights(score, SelectionConfig(weight_beta=0.7))
     assert beta2 == 0.7 and np.isclose(w2.sum(), 1.0)
     for bad in (dict(weight_beta=0.0), dict(weight_beta=-1.0), dict(weight_fraction=0.0), dict(weight_pool=0.0)):
-        with pytest.raises(Exception):
+        with pytest.raises(ConfigError):
             pair_weights(score, SelectionConfig(**bad))
 
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bail.data import Batch
-from bail.errors import ConfigError
 from bail.envelope import Envelope, EnvelopeConfig, fit_envelope
+from bail.errors import ConfigError
 from bail.memory import release_freed_memory
 from bail.returns import mc_returns
 from bail.selection import (
