@@ -66,8 +66,10 @@ def cmd_train(args) -> None:
     from bail.envelope import EnvelopeConfig
     from bail.train import TrainConfig, train
 
-    selection = SelectionConfig(fraction=args.fraction, augment=args.augment,
-                                envelope=replace(EnvelopeConfig(), clip=not args.no_clip))
+    selection = SelectionConfig(fraction=args.fraction, augment=args.augment, weight_beta=args.weight_beta,
+                                weight_fraction=args.weight_fraction,
+                                envelope=replace(EnvelopeConfig(), clip=not args.no_clip, ensemble=args.ensemble,
+                                                 ensemble_rule=args.ensemble_rule))
     config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
                          eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
                          clip_actions=args.clip_actions, selection=selection)
@@ -88,6 +90,34 @@ def cmd_train(args) -> None:
               f"over {episodes} episodes{norm}")
 
 
+def cmd_select(args) -> None:
+    from bail.algos.bail import SelectionConfig
+    from bail.data import save_batch
+    from bail.data.minari_io import export_minari
+    from bail.envelope import EnvelopeConfig
+    from bail.selected import selected_batch
+    from bail.train import prepare_batch, shipped_batch_path
+
+    source = args.dataset or str(shipped_batch_path())
+    batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
+    if env_id is not None:
+        batch.attrs["env_id"] = env_id
+    cfg = SelectionConfig(fraction=args.fraction, augment=args.augment, weight_beta=args.weight_beta,
+                          weight_fraction=args.weight_fraction,
+                          envelope=replace(EnvelopeConfig(), clip=not args.no_clip, ensemble=args.ensemble,
+                                           ensemble_rule=args.ensemble_rule))
+    rows, extra = selected_batch(batch, args.algo, cfg, seed=args.seed, progress=not args.quiet, source=source)
+    if args.minari:
+        export_minari(rows, args.minari, env_id=args.env, step_infos=extra)
+        where, load = f"local Minari dataset {args.minari}", f"minari:{args.minari}"
+    else:
+        save_batch(rows, args.out, extra=extra)
+        where, load = args.out, args.out
+    print(f"selected {len(rows)} of the batch's {len(batch)} state-action pairs ({args.algo}); wrote {where} "
+          f"with {', '.join(extra)}")
+    print(f"imitate them with: bail train --dataset {load} --algo bc --seed {args.seed}")
+
+
 def cmd_envelope(args) -> None:
     from bail.algos.bail import SelectionConfig, batch_returns
     from bail.envelope import envelope_stats, fit_envelope
@@ -96,13 +126,24 @@ def cmd_envelope(args) -> None:
 
     batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
     G = batch_returns(batch, SelectionConfig(augment=args.augment))
-    env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip)
+    env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip,
+                       ensemble=args.ensemble, ensemble_rule=args.ensemble_rule)
     V = env.fitted_values
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
-    print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
+    members = getattr(env, "members", [env])
+    if len(members) > 1:
+        chosen = "" if env.chosen is None else f" (the best: member {env.chosen})"
+        print(f"ensemble of {len(members)} envelopes combined by {env.rule}{chosen}")
+    for k, m in enumerate(members):
+        last = m.history[-1] if m.history else {"epoch": 0, "updates": 0}
+        who = f"member {k}: " if len(members) > 1 else ""
+        print(f"{who}fitted on {len(batch)} transitions: best at update {m.best_update} (epoch {m.best_epoch}) "
+              f"of {last['updates']} ({last['epoch']} epochs), validation loss {m.val_loss:.4g}")
     stats = envelope_stats(V, G, env.clip)
+    print(f"tightness: mean V − G {stats['mean_gap']:.3f}; fraction at or below the envelope (G ≤ V) "
+          f"{stats['fraction_at_or_below']:.4f}")
     print(f"fraction of points above the envelope (G > V): {stats['fraction_above']:.4f}; "
-          f"mean V − G: {stats['mean_gap']:.3f}; points with min(V, C) ≤ 0: {stats['nonpositive_values']}")
+          f"points with min(V, C) ≤ 0: {stats['nonpositive_values']}")
     print("clipping value C: " + ("off" if env.clip is None else f"{env.clip:.3f}"))
     print(f"plot: {args.out}")
 
@@ -185,6 +226,32 @@ def cmd_export(args) -> None:
           f"load it with --dataset minari:{args.minari}")
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _weight_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weight-beta", type=_positive_float, default=None,
+                   help="bail-weighted: β of the weights exp(min(G/V - 1, 0)/β) (default: set by --weight-fraction)")
+    p.add_argument("--weight-fraction", type=_fraction, default=None,
+                   help="bail-weighted: the weights' target effective fraction of the batch (default: --fraction)")
+
+
+def _envelope_arguments(p: argparse.ArgumentParser) -> None:
+    from bail.envelope import ENSEMBLE_RULES
+
+    p.add_argument("--ensemble", type=_positive, default=1,
+                   help="fit N envelopes (initialisations, hold-out splits) and combine them (default 1: the paper's)")
+    p.add_argument("--ensemble-rule", choices=list(ENSEMBLE_RULES), default="mean",
+                   help="how an ensemble's envelopes combine: pointwise mean or min, or the best validation loss")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from bail import __version__
     from bail.train import ALGOS
@@ -204,6 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fraction", type=_fraction, default=0.25, help="selected fraction p (default 0.25)")
     t.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
     t.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
+    _envelope_arguments(t)
+    _weight_arguments(t)
     t.add_argument("--clip-actions", action="store_true", help="clip out-of-bound actions instead of failing")
     t.add_argument("--out", help="run directory (default runs/<dataset>-<algo>-s<seed>)")
     t.add_argument("--resume", action="store_true",
@@ -217,9 +286,28 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default="envelope.png", help="plot file (PNG)")
     e.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
     e.add_argument("--no-clip", action="store_true")
+    _envelope_arguments(e)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_envelope)
+
+    from bail.selected import SELECT_ALGOS
+
+    s = sub.add_parser("select", help="write the selected best actions as a dataset (D4RL HDF5 or Minari)")
+    s.add_argument("--dataset", help="batch file (.h5/.npz) or minari:<id>; default: the shipped Hopper batch")
+    s.add_argument("--env", help="Gymnasium env id to check the data against (default: the dataset's)")
+    s.add_argument("--algo", default="bail", choices=list(SELECT_ALGOS))
+    s.add_argument("--fraction", type=_fraction, default=0.25, help="selected fraction p (default 0.25)")
+    s.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
+    s.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
+    _envelope_arguments(s)
+    _weight_arguments(s)
+    s.add_argument("--seed", type=int, default=0, help="the envelope fit's seed (as bail train --seed)")
+    where = s.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", help="output file: .h5/.hdf5 (D4RL layout) or .npz")
+    where.add_argument("--minari", help="new local Minari dataset id, e.g. bail/hopper-selected-v0")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_select)
 
     v = sub.add_parser("evaluate", help="roll out a saved policy")
     v.add_argument("--policy", required=True, help="run directory or policy.safetensors")

@@ -58,6 +58,7 @@ from bail.loop import Program, TrainState, run_program
 from bail.memory import aligned_rows, release_freed_memory
 from bail.nets import Policy, load_tensors, save_tensors
 from bail.plots import plot_envelope
+from bail.selection import effective_fraction
 
 SHIPPED_BATCH = "hopper_ddpg_sigma0.5.h5"
 ALGOS = (*SELECTION_OF, "bcq", "progressive")
@@ -269,10 +270,13 @@ def _data_digest(data: tuple) -> str:
 
 
 def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> None:
-    """``envelope.json`` (clipping value, epochs, ``envelope_stats``) and the Figure-1 ``envelope.png``."""
+    """``envelope.json`` (clipping value, where the fit stopped (per member for an ensemble),
+    ``envelope_stats``: the fit's tightness) and the Figure-1 ``envelope.png``."""
     env = sel.envelope
     write_json(out / "envelope.json", {
-        "clip": env.clip, "best_epoch": env.best_epoch, "history": env.history,
+        "clip": env.clip, **env.summary(),
+        **({} if sel.weights is None else {"weight_beta": sel.beta,
+                                            "effective_fraction": effective_fraction(sel.weights)}),
         **envelope_stats(sel.values, sel.returns, env.clip), "selected": selected})
     plot_envelope(sel.values, sel.returns, env.clip, out / "envelope.png", title=title)
 
@@ -286,20 +290,23 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
         return bcq_program(batch.observations, batch.actions, batch.rewards, batch.next_observations,
                            batch.terminals, low, high, config.bcq, seed=config.seed), len(batch), None
     if config.algo == "progressive":
+        if config.selection.envelope.ensemble != 1:
+            raise ConfigError("--ensemble applies to the selections with a fitted envelope, not to progressive")
         G = batch_returns(batch, config.selection)
         return progressive_program(batch.observations, batch.actions, G, low, high,
                                    config.selection.fraction, config.progressive,
                                    config.selection.envelope, config.bc), len(batch), None
-    mask, saved_seconds = _selection(config, batch, out, progress, resume, start, title)
+    mask, weights, saved_seconds = _selection(config, batch, out, progress, resume, start, title)
     program = bc_program(aligned_rows(batch.observations, mask), aligned_rows(batch.actions, mask),
-                         low, high, config.bc)
+                         low, high, config.bc, None if weights is None else weights[mask])
     return program, int(mask.sum()), saved_seconds
 
 
 def _selection(config: TrainConfig, batch: Batch, out: Path, progress: bool, resume: bool, start: float,
-               title: str) -> tuple[np.ndarray, float | None]:
-    """The mask of the pairs to imitate, and the seconds the run had spent when it saved it (None
-    when made by this call).
+               title: str) -> tuple[np.ndarray, np.ndarray | None, float | None]:
+    """The mask of the pairs to imitate, their imitation weights (``bail-weighted``; None
+    otherwise), and the seconds the run had spent when it saved them (None when made by this
+    call).
 
     An envelope-based selection is saved, after ``envelope.json`` and ``envelope.png``, as
     ``selection.safetensors`` with a digest of the batch and settings it was made from, so a
@@ -312,15 +319,16 @@ def _selection(config: TrainConfig, batch: Batch, out: Path, progress: bool, res
         if meta.get("input_sha256") != _selection_digest(batch, config) or mask is None or mask.shape != (len(batch),):
             raise CheckpointError(f"{path}: made from another dataset or configuration than this run's")
         try:
-            return mask.astype(bool), float(meta["seconds"])
+            return mask.astype(bool), tensors.get("weights"), float(meta["seconds"])
         except (KeyError, ValueError):
             raise CheckpointError(f"{path}: damaged selection (no seconds)") from None
     sel = select_pairs(batch, config.algo, config.selection, seed=config.seed, progress=progress)
     if sel.envelope is not None:
         _write_envelope(out, sel, int(sel.mask.sum()), title)
-        save_tensors(path, {"mask": sel.mask}, {"input_sha256": _selection_digest(batch, config),
-                                                "seconds": repr(time.perf_counter() - start)})
-    return sel.mask, None
+        saved = {"mask": sel.mask} if sel.weights is None else {"mask": sel.mask, "weights": sel.weights}
+        save_tensors(path, saved, {"input_sha256": _selection_digest(batch, config),
+                                   "seconds": repr(time.perf_counter() - start)})
+    return sel.mask, sel.weights, None
 
 
 def _selection_digest(batch: Batch, config: TrainConfig) -> str:
