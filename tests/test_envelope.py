@@ -268,3 +268,21 @@ def test_bad_ensemble_settings_are_config_errors(bad):
     obs, G = make_data(0, m=100)
     with pytest.raises(ConfigError):
         fit_envelope(obs, G, **bad)
+
+
+@pytest.mark.parametrize("n", [1, 7, 2400, 70_000])
+def test_batched_epoch_shuffles_equal_one_permutation_per_epoch(n):
+    """The fit draws several epochs' shuffles in one dispatch; they must be the sequence of
+    `key, sub = split(key); permutation(sub, n)` it drew one epoch at a time."""
+    import jax
+    from bail.envelope import _permute, _shuffle_keys, permutation
+    key = jax.random.PRNGKey(3)
+    expected = []
+    k = key
+    for _ in range(3):
+        k, sub = jax.random.split(k)
+        expected.append(permutation(sub, n))
+    next_key, sort_keys = _shuffle_keys(key, 3, n)
+    np.testing.assert_array_equal(np.asarray(next_key), np.asarray(k))
+    for want, keys in zip(expected, np.asarray(sort_keys)):
+        np.testing.assert_array_equal(_permute(keys), want)

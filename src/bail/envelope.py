@@ -209,6 +209,35 @@ def _split(returns: np.ndarray, holdout: float, rng: np.random.Generator) -> tup
     return train, val
 
 
+def _sort_rounds(n: int) -> int:
+    """How many stable sorts on random keys ``jax.random.permutation`` uses for n items."""
+    return int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
+
+
+@partial(jax.jit, static_argnames=("epochs", "n"))
+def _shuffle_keys(key: jax.Array, epochs: int, n: int) -> tuple[jax.Array, jax.Array]:
+    """The random sort keys of ``epochs`` successive shuffles of n items, each drawn as the fit
+    draws it — ``key, sub = split(key)``, then :func:`permutation`'s rounds on ``sub`` — in one
+    dispatch (one per epoch cost milliseconds on small batches). Returns the next key and the
+    keys, shape (epochs, rounds, n) uint32."""
+    def epoch(key, _):
+        key, sub = jax.random.split(key)
+
+        def sort_round(sub, _):
+            sub, bits_key = jax.random.split(sub)
+            return sub, jax.random.bits(bits_key, (n,), jnp.uint32)
+        return key, jax.lax.scan(sort_round, sub, None, length=_sort_rounds(n))[1]
+    return jax.lax.scan(epoch, key, None, length=epochs)
+
+
+def _permute(sort_keys: np.ndarray) -> np.ndarray:
+    """arange(n) shuffled by successive stable argsorts on the rows of ``sort_keys`` (rounds, n)."""
+    x = np.arange(sort_keys.shape[1], dtype=np.int32)
+    for bits in sort_keys:
+        x = x[np.argsort(bits, kind="stable")]
+    return x
+
+
 def permutation(key: jax.Array, n: int) -> np.ndarray:
     """``jax.random.permutation(key, n)`` bit for bit, with its sorts done by NumPy.
 
@@ -217,7 +246,7 @@ def permutation(key: jax.Array, n: int) -> np.ndarray:
     (``bench/xla_profile.py``); NumPy's stable argsort of the same keys is several times faster.
     """
     x = np.arange(n, dtype=np.int32)
-    for _ in range(int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))):
+    for _ in range(_sort_rounds(n)):
         key, sub = jax.random.split(key)
         x = x[np.argsort(np.asarray(jax.random.bits(sub, (n,), jnp.uint32)), kind="stable")]
     return x
@@ -410,9 +439,9 @@ def _fit(observations: np.ndarray, returns: np.ndarray, seed: int, progress: boo
         epochs = min(per_check, -(-(budget - done) // n_batches))
         batches = aligned_empty((N, epochs * n_batches, bs), np.int32)
         for k, (train_idx, _) in enumerate(splits):
-            for e in range(epochs):  # one permutation per epoch, as the authors' epochs
-                keys[k], sub = jax.random.split(keys[k])
-                np.take(train_idx, permutation(sub, n_train)[: n_batches * bs],
+            keys[k], sort_keys = _shuffle_keys(keys[k], epochs, n_train)
+            for e, epoch_keys in enumerate(np.asarray(sort_keys)):  # one permutation per epoch
+                np.take(train_idx, _permute(epoch_keys)[: n_batches * bs],
                         out=batches[k, e * n_batches:(e + 1) * n_batches].reshape(-1))
         params, opt_state, train_losses = train(params, opt_state, batches)
         losses = validate(params)
