@@ -21,8 +21,106 @@ from bail.errors import BailError, CheckpointError, ConfigError  # noqa: E402
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):  # one line and exit 2, like every other user error
         self.exit(2, f"bail: error: {message}\n")
+
+
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Appends "(default: X)" to every option's help that has a default and does not show it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("default" not in text and action.option_strings and action.nargs != 0
+                and action.default not in (None, argparse.SUPPRESS)):
+            text += " (default: %(default)s)"
+        return text
+
+
+CONFIG_DEST = "config:"  # argparse dest prefix of the options generated from config dataclasses
+
+
+class _Flag(argparse.Action):
+    """A boolean config field: its option strings in ``negative`` turn it off, the others on."""
+
+    def __init__(self, option_strings, dest, negative=(), **kwargs):
+        self.negative = tuple(negative)
+        super().__init__(option_strings, dest, nargs=0, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, option_string not in self.negative)
+
+
+def _or_none(parse):
+    """An argparse type for an optional field: ``none`` gives None, anything else ``parse``."""
+    def parse_or_none(text: str):
+        return None if text.lower() == "none" else parse(text)
+    parse_or_none.__name__ = getattr(parse, "__name__", "value")
+    return parse_or_none
+
+
+def _option_name(path: str) -> str:
+    return "--" + ".".join(part.replace("_", "-") for part in path.split("."))
+
+
+def _negative_name(path: str) -> str:
+    *parents, leaf = path.split(".")
+    return _option_name(".".join([*parents, "no_" + leaf]))
+
+
+def add_config_options(parser: argparse.ArgumentParser, cls: type, short: dict[str, tuple[str, ...]] = {},
+                       types: dict = {}, choices: dict = {}, negative: dict[str, tuple[str, ...]] = {},
+                       groups: dict[str, str] = {}) -> None:
+    """One option per leaf field of the config dataclass ``cls`` (nested ones included), generated
+    from the dataclasses (bail.config.config_fields), so that new fields appear by themselves.
+
+    A field ``a.b_c`` is ``--a.b-c``; ``short`` adds the older short names of a field (``--fraction``
+    for ``selection.fraction``); a boolean field is a flag with a ``--a.no-b-c`` negation (and the
+    short names in ``negative``); ``types`` and ``choices`` refine the parsing of some fields. The
+    help text is the field's docstring entry and its default. Values land in the namespace only when
+    given, under ``CONFIG_DEST + path`` (see :func:`given_config`).
+    """
+    from bail.config import config_fields, format_default
+
+    made: dict[str, argparse._ArgumentGroup] = {}
+    for f in config_fields(cls):
+        table = f.path.rpartition(".")[0]
+        if table not in made:
+            title = groups.get(table, f"[{table}] settings" if table else None)
+            made[table] = parser.add_argument_group(title) if title else parser
+        where = made[table]
+        names = list(dict.fromkeys([*short.get(f.path, ()), _option_name(f.path)]))
+        doc = (f.help or f.path).replace("%", "%%")  # argparse expands %(...)s in help
+        common = dict(dest=CONFIG_DEST + f.path, default=argparse.SUPPRESS)
+        if f.type is bool:
+            off = (_negative_name(f.path), *negative.get(f.path, ()))
+            action = where.add_argument(*names, *off, action=_Flag, negative=off,
+                                        help=f"{doc} (default: {format_default(f.default)})", **common)
+        else:
+            from bail.config import _optional
+
+            base, optional = _optional(f.type)
+            nargs = None
+            if getattr(base, "__origin__", None) is tuple:
+                base, nargs = base.__args__[0], "+"
+            parse = types.get(f.path, {int: int, float: float, str: str}.get(base, str))
+            kwargs = dict(type=_or_none(parse) if optional else parse, nargs=nargs,
+                          metavar=f.path.rpartition(".")[2].upper())
+            if f.path in choices:
+                kwargs.update(choices=list(choices[f.path]), metavar=None)
+            action = where.add_argument(*names, help=f"{doc} (default: {format_default(f.default)})",
+                                        **kwargs, **common)
+        action.config_path, action.config_default = f.path, f.default
+
+
+def given_config(args: argparse.Namespace) -> dict:
+    """The config options given on the command line, as a nested table (bail.config.nest)."""
+    from bail.config import nest
+
+    return nest({k[len(CONFIG_DEST):]: v for k, v in vars(args).items() if k.startswith(CONFIG_DEST)})
 
 
 def _int_at_least(minimum: int, what: str):
@@ -61,20 +159,30 @@ def _default_out(dataset: str | None, algo: str, seed: int) -> Path:
     return out
 
 
-def cmd_train(args) -> None:
-    from bail.algos.bail import SelectionConfig
-    from bail.envelope import EnvelopeConfig
-    from bail.train import TrainConfig, train
+# Keys of a run's config.json that are records, not settings: --config run/config.json skips them.
+RECORD_KEYS = ("resolved_env_id", "resolved_dataset", "bail_version")
 
-    selection = SelectionConfig(fraction=args.fraction, augment=args.augment,
-                                envelope=replace(EnvelopeConfig(), clip=not args.no_clip))
-    config = TrainConfig(dataset=args.dataset, algo=args.algo, env_id=args.env, updates=args.updates,
-                         eval_every=args.eval_every, eval_episodes=args.episodes, seed=args.seed,
-                         clip_actions=args.clip_actions, selection=selection)
+
+def train_config(args) -> "TrainConfig":  # noqa: F821
+    """The run's TrainConfig: the defaults (or, with --resume, the run's own config.json), then
+    the --config file, then the options given on the command line."""
+    from bail.config import apply_overrides, read_table_file
+    from bail.train import TrainConfig, read_config
+
     if args.resume and not args.out:
         raise ConfigError("--resume needs --out, the run directory to continue")
-    out = Path(args.out) if args.out else _default_out(args.dataset, args.algo, args.seed)
-    result = train(None if args.resume else config, out, progress=not args.quiet, resume=args.resume)
+    config = read_config(Path(args.out)) if args.resume else TrainConfig()
+    if args.config:
+        config = apply_overrides(config, read_table_file(args.config, ignore=RECORD_KEYS), where=args.config)
+    return apply_overrides(config, given_config(args), where="command line")
+
+
+def cmd_train(args) -> None:
+    from bail.train import train
+
+    config = train_config(args)
+    out = Path(args.out) if args.out else _default_out(config.dataset, config.algo, config.seed)
+    result = train(config, out, progress=not args.quiet, resume=args.resume)
     print(f"run directory: {result.out}")
     print(f"selected {result.selected} of the batch's state-action pairs for imitation")
     last = result.metrics[-1]
@@ -145,8 +253,9 @@ def cmd_collect(args) -> None:
     checkpoint = checkpoint_path(out)
     if args.resume and not checkpoint.exists():
         print(f"no checkpoint {checkpoint}: starting from the beginning", file=sys.stderr)
-    config = CollectConfig(env_id=args.env, agent=args.agent, noise=args.noise, steps=args.steps,
-                           seed=args.seed, start_steps=args.start_steps)
+    from bail.config import apply_overrides
+
+    config = apply_overrides(CollectConfig(), given_config(args), where="command line")
     batch = collect_to_file(config, out, progress=not args.quiet, checkpoint_every=args.checkpoint_every,
                             resume=args.resume,
                             command=" ".join(["bail", *(a for a in args.argv if a != "--resume")]))
@@ -158,6 +267,8 @@ def cmd_sweep(args) -> None:
     from bail.experiments.grid import read_sweep
     from bail.experiments.runner import raise_on_failures, run_sweep
 
+    if args.address and args.backend != "ray":
+        raise ConfigError("--address is the Ray cluster to run on: it needs --backend ray")
     sweep = read_sweep(args.config, args.out)
     out = Path(args.out) if args.out else Path("runs") / sweep.name
     summary = run_sweep(sweep, out, backend=args.backend, workers=args.workers, address=args.address,
@@ -176,100 +287,140 @@ def cmd_report(args) -> None:
         print(f"  {path.name}")
 
 
+def cmd_info(args) -> None:
+    import json
+
+    from bail.data import load_batch
+    from bail.info import describe_batch, format_description
+    from bail.train import shipped_batch_path
+
+    source = str(shipped_batch_path()) if args.dataset == "shipped" else args.dataset
+    description = describe_batch(load_batch(source), source)
+    print(json.dumps(description, indent=2) if args.json else format_description(description))
+
+
 def cmd_export(args) -> None:
     from bail.data import export_minari, load_batch
 
     batch = load_batch(args.dataset)
-    export_minari(batch, args.minari, env_id=args.env)
+    export_minari(batch, args.minari, env_id=args.env, overwrite=args.overwrite, author=args.author)
     print(f"wrote {len(batch)} transitions as local Minari dataset {args.minari}; "
           f"load it with --dataset minari:{args.minari}")
 
 
+TRAIN_SHORT = {  # the older short options of bail train and the config fields they set
+    "dataset": ("--dataset",), "algo": ("--algo",), "env_id": ("--env",), "updates": ("--updates",),
+    "eval_every": ("--eval-every",), "eval_episodes": ("--episodes",), "seed": ("--seed",),
+    "clip_actions": ("--clip-actions",), "selection.fraction": ("--fraction",),
+    "selection.augment": ("--augment",),
+}
+COLLECT_SHORT = {"env_id": ("--env",)}
+
+
 def build_parser() -> argparse.ArgumentParser:
     from bail import __version__
-    from bail.train import ALGOS
+    from bail.agents import AGENTS
+    from bail.collect import CollectConfig
+    from bail.returns import AUGMENT_MODES
+    from bail.train import ALGOS, TrainConfig
 
     p = _Parser(prog="bail", description="Best-Action Imitation Learning for batch deep RL.")
     p.add_argument("--version", action="version", version=f"bail {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    t = sub.add_parser("train", help="train a policy from a batch (BAIL and its variants, BC, BCQ)")
-    t.add_argument("--dataset", help="batch file (.h5/.npz) or minari:<id>; default: the shipped Hopper batch")
-    t.add_argument("--algo", default="bail", choices=list(ALGOS))
-    t.add_argument("--env", help="Gymnasium env id; default: the one stored with the dataset")
-    t.add_argument("--updates", type=_positive, default=100_000, help="policy updates (default 100000)")
-    t.add_argument("--eval-every", type=_positive, default=5_000, help="updates between evaluations")
-    t.add_argument("--episodes", type=_positive, default=10, help="evaluation episodes")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--fraction", type=_fraction, default=0.25, help="selected fraction p (default 0.25)")
-    t.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
-    t.add_argument("--no-clip", action="store_true", help="do not clip the envelope (ablation)")
-    t.add_argument("--clip-actions", action="store_true", help="clip out-of-bound actions instead of failing")
-    t.add_argument("--out", help="run directory (default runs/<dataset>-<algo>-s<seed>)")
+    t = sub.add_parser("train", help="train a policy from a batch (BAIL and its variants, BC, BCQ)",
+                       description="Train a policy from a batch. Every setting of the run "
+                       "(TrainConfig and the tables nested in it) is an option below and a key of "
+                       "--config; the options given override the file.")
+    t.add_argument("--config", metavar="FILE",
+                   help="TOML file of settings with the nested keys of a run's config.json, e.g. "
+                        "updates = 20000, [bc] batch_size = 256, [selection.envelope] K = 1000 "
+                        "(a run's config.json itself is accepted too) (default: none)")
+    t.add_argument("--out", help="run directory (default: runs/<dataset>-<algo>-s<seed>)")
     t.add_argument("--resume", action="store_true",
-                   help="continue the interrupted run in --out (its config.json gives every setting)")
+                   help="continue the interrupted run in --out with the settings of its config.json; "
+                        "a larger --updates extends a finished run, any other changed setting is refused")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_config_options(
+        t, TrainConfig, short=TRAIN_SHORT,
+        types={"updates": _positive, "eval_every": _positive, "eval_episodes": _positive,
+               "selection.fraction": _fraction},
+        choices={"algo": ALGOS, "selection.augment": AUGMENT_MODES},
+        negative={"selection.envelope.clip": ("--no-clip",)},
+        groups={"": "run settings"})
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("envelope", help="fit the upper envelope, print fit statistics, plot Figure 1")
-    e.add_argument("--dataset", help="batch file or minari:<id>; default: the shipped batch")
-    e.add_argument("--env", help="Gymnasium env id to check the data against")
+    e.add_argument("--dataset", help="batch file or minari:<id> (default: the shipped batch)")
+    e.add_argument("--env", help="Gymnasium env id to check the data against (default: the batch's)")
     e.add_argument("--out", default="envelope.png", help="plot file (PNG)")
-    e.add_argument("--augment", choices=["concat", "wrap", "none"], default="concat")
-    e.add_argument("--no-clip", action="store_true")
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--augment", choices=list(AUGMENT_MODES), default="concat",
+                   help="§4.1 augmentation of the returns")
+    e.add_argument("--no-clip", action="store_true", help="do not clip the envelope (appendix B.3 ablation)")
+    e.add_argument("--seed", type=int, default=0, help="seed of the envelope fit")
+    e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.set_defaults(func=cmd_envelope)
 
     v = sub.add_parser("evaluate", help="roll out a saved policy")
-    v.add_argument("--policy", required=True, help="run directory or policy.safetensors")
-    v.add_argument("--env", help="Gymnasium env id; default: the one stored with the policy")
-    v.add_argument("--episodes", type=_positive, default=10)
-    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--policy", required=True, help="run directory or policy.safetensors (required)")
+    v.add_argument("--env", help="Gymnasium env id (default: the one stored with the policy)")
+    v.add_argument("--episodes", type=_positive, default=10, help="evaluation episodes")
+    v.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset")
     v.set_defaults(func=cmd_evaluate)
 
     c = sub.add_parser("collect", help="train a behaviour agent and record its replay buffer")
-    c.add_argument("--env", default="Hopper-v5")
-    c.add_argument("--agent", default="ddpg", choices=["ddpg", "sac", "td3"])
-    c.add_argument("--noise", type=float, default=0.5, help="exploration noise σ")
-    c.add_argument("--steps", type=_positive, default=1_000_000)
-    c.add_argument("--start-steps", type=_non_negative, default=None,
-                   help="uniformly random steps first (default: the agent's, ddpg 1000, sac 10000, td3 25000)")
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--out", required=True, help="output file (.h5, .hdf5 or .npz)")
+    c.add_argument("--out", required=True, help="output file (.h5, .hdf5 or .npz) (required)")
     c.add_argument("--checkpoint-every", type=_positive, default=20_000,
                    help="steps between checkpoints (written to OUT.ckpt, removed at the end)")
     c.add_argument("--resume", action="store_true", help="continue from OUT.ckpt after an interruption")
-    c.add_argument("--quiet", action="store_true")
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_config_options(c, CollectConfig, short=COLLECT_SHORT,
+                       types={"steps": _positive, "start_steps": _non_negative, "eval_every": _positive,
+                              "eval_episodes": _positive},
+                       choices={"agent": AGENTS}, groups={"": "collection settings"})
     c.set_defaults(func=cmd_collect)
 
     w = sub.add_parser("sweep", help="run a grid of batches × algorithms × seeds (resumable)")
-    w.add_argument("--config", required=True, help="sweep TOML file, e.g. experiments/quick.toml")
-    w.add_argument("--out", help="sweep directory (default runs/<name>)")
-    w.add_argument("--backend", choices=["local", "ray"], default="local")
+    w.add_argument("--config", required=True,
+                   help="sweep TOML file, e.g. experiments/quick.toml (required)")
+    w.add_argument("--out", help="sweep directory (default: runs/<name>)")
+    w.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="where the cells run: this machine's processes, or Ray tasks")
     w.add_argument("--workers", type=_positive, default=1,
-                   help="local worker processes, each pinned to a core (default 1: this process)")
-    w.add_argument("--address", help="Ray cluster address for --backend ray (default: a local Ray instance)")
+                   help="local worker processes, each pinned to a core (default: 1, this process)")
+    w.add_argument("--address", help="Ray cluster address, only with --backend ray "
+                                     "(default: a local Ray instance)")
     w.set_defaults(func=cmd_sweep)
 
     r = sub.add_parser("report", help="Table 1 and Figures 1-3 from a sweep directory")
     r.add_argument("experiment", help="sweep directory, e.g. runs/quick")
-    r.add_argument("--out", help="output directory (default EXPERIMENT/report)")
+    r.add_argument("--out", help="output directory (default: EXPERIMENT/report)")
     r.set_defaults(func=cmd_report)
 
+    i = sub.add_parser("info", help="describe a batch: transitions, episodes, returns, how it was collected")
+    i.add_argument("dataset", help="batch file (.h5/.hdf5/.npz), minari:<id>, or 'shipped'")
+    i.add_argument("--json", action="store_true", help="print the description as one JSON object")
+    i.set_defaults(func=cmd_info)
+
     x = sub.add_parser("export", help="write a batch as a local Minari dataset")
-    x.add_argument("--dataset", required=True, help="batch file (.h5/.npz)")
-    x.add_argument("--minari", required=True, help="new dataset id, e.g. bail/hopper-ddpg-v0")
+    x.add_argument("--dataset", required=True, help="batch file (.h5/.npz) (required)")
+    x.add_argument("--minari", required=True, help="new dataset id, e.g. bail/hopper-ddpg-v0 (required)")
     x.add_argument("--env", help="Gymnasium env id whose spaces to store (default: the batch's)")
+    x.add_argument("--overwrite", action="store_true", help="replace an existing dataset of that id")
+    x.add_argument("--author", help="the dataset's author (default: the batch's author, else 'bail <version>')")
     x.set_defaults(func=cmd_export)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     try:
-        args = build_parser().parse_args(argv)
+        args = parser.parse_args(argv)
     except SystemExit as e:  # argparse has printed its one line (or the help text)
         return int(e.code or 0)
+    if args.command is None:  # no command: the usage and the list of commands
+        parser.print_help(sys.stderr)
+        return 2
     args.argv = list(sys.argv[1:] if argv is None else argv)
     warnings.formatwarning = lambda msg, *_args, **_kw: f"bail: warning: {msg}\n"
     try:

@@ -40,15 +40,30 @@ EVAL_SEED_OFFSET = 100  # evaluation envs use seed + 100 + i, as in Fujimoto et 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    env_id: str = "Hopper-v5"  # DESIGN 3: Gymnasium MuJoCo v5 tasks
-    agent: str = "ddpg"  # paper §5: DDPG batches for Hopper / Walker2d / HalfCheetah
-    noise: float = 0.5  # paper §5: exploration σ ∈ {0.5, 0.1}
-    steps: int = 1_000_000  # paper §5: 1 M environment steps
+    """A behaviour agent's training and recording (``bail collect``, paper §5, DESIGN 4.8).
+
+    Attributes:
+        env_id: Gymnasium env id; DESIGN 3: Gymnasium MuJoCo v5 tasks
+        agent: behaviour agent, ddpg | sac | td3; paper §5: DDPG batches for Hopper / Walker2d / HalfCheetah
+        noise: exploration noise σ; paper §5: exploration σ ∈ {0.5, 0.1}
+        steps: environment steps; paper §5: 1 M environment steps
+        seed: seed of every random choice of the collection
+        start_steps: uniformly random steps first; None: the agent's default (DDPG 1 000, DESIGN 4.8;
+            SAC 10 000; TD3 25 000)
+        eval_every: steps between evaluations of the deterministic policy; DESIGN 4.8: evaluate every 5 000 steps
+        eval_episodes: episodes per evaluation; DESIGN 4.8: 10 deterministic episodes
+        final_fraction: DESIGN 4.8: final-policy stats over the last 10 % of training
+    """
+
+    env_id: str = "Hopper-v5"
+    agent: str = "ddpg"
+    noise: float = 0.5
+    steps: int = 1_000_000
     seed: int = 0
-    start_steps: int | None = None  # None: the agent's default (DDPG 1 000, DESIGN 4.8; SAC 10 000; TD3 25 000)
-    eval_every: int = 5000  # DESIGN 4.8: evaluate every 5 000 steps
-    eval_episodes: int = 10  # DESIGN 4.8: 10 deterministic episodes
-    final_fraction: float = 0.1  # DESIGN 4.8: final-policy stats over the last 10 % of training
+    start_steps: int | None = None
+    eval_every: int = 5000
+    eval_episodes: int = 10
+    final_fraction: float = 0.1
 
     def __post_init__(self) -> None:
         if self.steps < 1:

@@ -24,18 +24,35 @@ VALUE_CHUNK = 8192  # rows per chunk of Envelope.values
 
 @dataclass(frozen=True)
 class EnvelopeConfig:
-    hidden: tuple[int, ...] = (128, 128)  # paper Table 2
-    K: float = 10_000.0  # penalty for V < G, paper Table 2
-    lr: float = 3e-3  # Adam, paper Table 2
-    weight_decay: float = 2e-2  # L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
-    batch_size: int = 1000  # our choice: the paper gives none (the authors' code uses 800)
-    holdout: float = 0.2  # validation fraction for early stopping (§4.1); the fraction is our choice
-    max_epochs: int = 50  # authors' code
-    patience: int = 4  # epochs without a better validation loss before stopping, authors' code
-    out_scale: float = 3e-3  # small-initialised output layer, our choice (not in the paper)
-    normalize_states: bool = False  # optional state standardisation (not in the paper)
-    clip: bool = True  # appendix B.3
-    clip_window: int = 10_000  # appendix B.3's W on 1 M points; W = min(clip_window, ⌈m/100⌉) is our scaling
+    """The upper envelope's network and fit (eq. (3), Table 2, appendix B.3): ``[selection.envelope]``.
+
+    Attributes:
+        hidden: hidden layer sizes of the envelope network, paper Table 2
+        K: penalty for V < G, paper Table 2
+        lr: learning rate, Adam, paper Table 2
+        weight_decay: L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
+        batch_size: minibatch size; our choice: the paper gives none (the authors' code uses 800)
+        holdout: validation fraction for early stopping (§4.1); the fraction is our choice
+        max_epochs: most training epochs, authors' code
+        patience: epochs without a better validation loss before stopping, authors' code
+        out_scale: small-initialised output layer, our choice (not in the paper)
+        normalize_states: optional state standardisation (not in the paper)
+        clip: clip the envelope at C, appendix B.3
+        clip_window: appendix B.3's W on 1 M points; W = min(clip_window, ⌈m/100⌉) is our scaling
+    """
+
+    hidden: tuple[int, ...] = (128, 128)
+    K: float = 10_000.0
+    lr: float = 3e-3
+    weight_decay: float = 2e-2
+    batch_size: int = 1000
+    holdout: float = 0.2
+    max_epochs: int = 50
+    patience: int = 4
+    out_scale: float = 3e-3
+    normalize_states: bool = False
+    clip: bool = True
+    clip_window: int = 10_000
 
 
 @dataclass

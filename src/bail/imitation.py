@@ -20,10 +20,19 @@ from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
 
 @dataclass(frozen=True)
 class BCConfig:
-    hidden: tuple[int, ...] = (400, 300)  # paper Table 3
-    lr: float = 1e-3  # Adam, paper Table 3
-    batch_size: int = 100  # paper Table 3
-    normalize_states: bool = False  # optional state standardisation (not in the paper)
+    """Behavioural cloning of the selected pairs (paper §4.3, Table 3): ``[bc]`` of a run's config.
+
+    Attributes:
+        hidden: hidden layer sizes of the policy network, paper Table 3
+        lr: learning rate, Adam, paper Table 3
+        batch_size: minibatch size, paper Table 3
+        normalize_states: optional state standardisation (not in the paper)
+    """
+
+    hidden: tuple[int, ...] = (400, 300)
+    lr: float = 1e-3
+    batch_size: int = 100
+    normalize_states: bool = False
 
 
 def bc_loss(params: Params, obs: jax.Array, actions: jax.Array, centre: jax.Array, half: jax.Array) -> jax.Array:

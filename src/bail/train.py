@@ -57,15 +57,33 @@ def shipped_batch_path() -> Path:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    dataset: str | None = None  # file or minari:<id>; None = the shipped batch
-    algo: str = "bail"  # one of ALGOS
-    env_id: str | None = None  # None = the env id stored with the dataset
-    updates: int = 100_000  # policy updates (BC steps; BCQ or progressive iterations); our CPU-sized
-    # default: the paper's Table 1 reports 1 M updates (§5)
-    eval_every: int = 5_000  # our choice (the paper does not say how often it evaluated)
-    eval_episodes: int = 10  # paper §5: "the test return averaged over 10 episodes"
+    """One training run (``bail train``), as stored in its ``config.json`` and read from
+    ``bail train --config run.toml`` (the same nested keys).
+
+    Attributes:
+        dataset: batch file (.h5/.npz) or minari:<id>; None = the shipped batch
+        algo: the algorithm, one of ALGOS
+        env_id: Gymnasium env id to evaluate in; None = the env id stored with the dataset
+        updates: policy updates (BC steps; BCQ or progressive iterations); our CPU-sized
+            default: the paper's Table 1 reports 1 M updates (§5)
+        eval_every: updates between evaluations; our choice (the paper does not say how often it evaluated)
+        eval_episodes: evaluation episodes; paper §5: "the test return averaged over 10 episodes"
+        seed: seed of the envelope fit, the training and (offset) the evaluations
+        clip_actions: clip out-of-bound actions (with a warning) instead of failing
+        selection: returns, envelope and selection settings (SelectionConfig)
+        bc: behavioural cloning settings (BCConfig)
+        bcq: BCQ settings (BCQConfig)
+        progressive: progressive BAIL settings (ProgressiveConfig)
+    """
+
+    dataset: str | None = None
+    algo: str = "bail"
+    env_id: str | None = None
+    updates: int = 100_000
+    eval_every: int = 5_000
+    eval_episodes: int = 10
     seed: int = 0
-    clip_actions: bool = False  # clip out-of-bound actions (with a warning) instead of failing
+    clip_actions: bool = False
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     bc: BCConfig = field(default_factory=BCConfig)
     bcq: BCQConfig = field(default_factory=BCQConfig)
@@ -165,10 +183,14 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     trains and saves the policy and reports that evaluation was skipped. With ``resume`` the
     configuration comes from ``out/config.json`` and training continues from the last saved
     state, ending with the same metrics and parameters as a run that was never interrupted.
+    A ``config`` given with ``resume`` must equal the stored one except for a larger
+    ``updates``, which extends the run to the result of a run started with that many updates.
     """
     out = Path(out)
+    stored = None
     if resume:
-        config = read_config(out)
+        stored = read_config(out)
+        config = stored if config is None else _resumed_config(stored, config, out)
     elif (out / "config.json").exists():
         raise ConfigError(f"{out}: run directory already holds a run; choose another --out or pass --resume")
     if config.algo not in ALGOS:
@@ -205,6 +227,12 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         timings = _read_rows(out / "timings.csv", state.update)
         if len(metrics) != -(-state.update // config.eval_every):
             raise CheckpointError(f"{out / 'metrics.csv'}: rows do not match the saved state")
+        if config.updates > state.update and state.update % config.eval_every:
+            raise ConfigError(f"{out}: cannot extend a run that stopped after {state.update} updates, "
+                              f"off its evaluation schedule (every {config.eval_every}): a longer run "
+                              "would not have evaluated there")
+    if stored is not None and config.updates != stored.updates:
+        _extend_run(out, config)
     bar = tqdm(total=config.updates, initial=state.update if state else 0,
                desc=f"{config.algo} updates", disable=not progress)
 
@@ -227,6 +255,31 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, metrics, selected, policy)
+
+
+def _resumed_config(stored: TrainConfig, config: TrainConfig, out: Path) -> TrainConfig:
+    """``config`` for resuming the run ``out`` stored with ``stored``: the same settings, except
+    ``updates``, which may grow; ConfigError naming every other changed setting."""
+    from bail.config import changed_fields, get_path
+
+    changed = [p for p in changed_fields(stored, config) if p != "updates"]
+    if changed:
+        what = "; ".join(f"{p} = {get_path(stored, p)!r}, not {get_path(config, p)!r}" for p in changed)
+        raise ConfigError(f"{out}: --resume continues the run with its own settings, which differ: {what}")
+    if config.updates < stored.updates:
+        raise ConfigError(f"{out}: --resume cannot shorten the run from {stored.updates} to "
+                          f"{config.updates} updates")
+    return config
+
+
+def _extend_run(out: Path, config: TrainConfig) -> None:
+    """Store the larger ``updates`` in ``out/config.json``; the run is unfinished again."""
+    try:
+        stored = json.loads((out / "config.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"{out / 'config.json'}: unreadable ({e})") from None
+    write_json(out / "config.json", {**stored, "updates": config.updates})
+    (out / "policy.safetensors").unlink(missing_ok=True)
 
 
 def _data_digest(data: tuple) -> str:

@@ -23,12 +23,23 @@ SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "high
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    fraction: float = 0.25  # p, paper §4.2 ("p = 25") and Table 3
-    augment: str = "concat"  # §4.1 augmentation: concat | wrap | none
-    gamma: float = 0.99  # paper Table 2
-    horizon: int = 1000  # H, where the augmented sum stops (§4.1: "when the discounting reduces the
-    # contribution of the rewards to a negligible amount"; 1000 terms, 0.99¹⁰⁰⁰ ≈ 4e-5, is our choice)
-    td_x: float = 0.96  # x of BAIL-TD, eq. (5), paper Table 3
+    """Returns, envelope and best-action selection (Algorithm 1, steps 1-3): ``[selection]``.
+
+    Attributes:
+        fraction: selected fraction p, paper §4.2 ("p = 25") and Table 3
+        augment: §4.1 augmentation: concat | wrap | none
+        gamma: discount γ, paper Table 2
+        horizon: H, where the augmented sum stops (§4.1: "when the discounting reduces the
+            contribution of the rewards to a negligible amount"; 1000 terms, 0.99¹⁰⁰⁰ ≈ 4e-5, is our choice)
+        td_x: x of BAIL-TD, eq. (5), paper Table 3
+        envelope: the upper envelope's settings (EnvelopeConfig)
+    """
+
+    fraction: float = 0.25
+    augment: str = "concat"
+    gamma: float = 0.99
+    horizon: int = 1000
+    td_x: float = 0.96
     envelope: EnvelopeConfig = EnvelopeConfig()
 
 

@@ -46,26 +46,47 @@ from bail.nets import (
 
 @dataclass(frozen=True)
 class BCQConfig:
-    """BCQ hyper-parameters; the defaults are the authors' code (sfujim/BCQ, continuous_BCQ) and DESIGN 4.7."""
+    """BCQ hyper-parameters (``[bcq]``); the defaults are the authors' code (sfujim/BCQ, continuous_BCQ) and DESIGN 4.7.
 
-    vae_hidden: tuple[int, ...] = (750, 750)  # encoder and decoder, authors' code; DESIGN 4.7
-    latent_dim: int | None = None  # None: 2·|A|, authors' code
-    log_std_min: float = -4.0  # log σ clamp "for numerical stability", authors' code
-    log_std_max: float = 15.0  # authors' code
-    latent_clip: float = 0.5  # sampled z ~ N(0, 1) clipped to ±0.5, authors' code (VAE.decode)
-    kl_weight: float = 0.5  # VAE loss = reconstruction + 0.5·KL, authors' code; DESIGN 4.7
-    actor_hidden: tuple[int, ...] = (400, 300)  # perturbation model, authors' code; DESIGN 4.7
-    critic_hidden: tuple[int, ...] = (400, 300)  # each twin critic, authors' code; DESIGN 4.7
-    phi: float = 0.05  # Φ, perturbation range in units of max_action, authors' code; DESIGN 4.7
-    lmbda: float = 0.75  # λ of the soft clipped double-Q target, authors' code; DESIGN 4.7
-    target_candidates: int = 10  # n per next state in the target, authors' code; DESIGN 4.7
-    select_candidates: int = 10  # n per state at selection, DESIGN 4.7 (the authors' code later: 100)
-    gamma: float = 0.99  # authors' code; DESIGN 4.7
-    tau: float = 0.005  # soft target updates, authors' code; DESIGN 4.7
-    batch_size: int = 100  # authors' code; DESIGN 4.7
-    vae_lr: float = 1e-3  # Adam default, authors' code; DESIGN 4.7
-    actor_lr: float = 1e-3  # authors' code; DESIGN 4.7
-    critic_lr: float = 1e-3  # authors' code; DESIGN 4.7
+    Attributes:
+        vae_hidden: hidden layer sizes of the VAE's encoder and decoder, authors' code; DESIGN 4.7
+        latent_dim: VAE latent size; None: 2·|A|, authors' code
+        log_std_min: log σ clamp "for numerical stability", authors' code
+        log_std_max: upper log σ clamp, authors' code
+        latent_clip: sampled z ~ N(0, 1) clipped to ±0.5, authors' code (VAE.decode)
+        kl_weight: VAE loss = reconstruction + 0.5·KL, authors' code; DESIGN 4.7
+        actor_hidden: hidden layer sizes of the perturbation model, authors' code; DESIGN 4.7
+        critic_hidden: hidden layer sizes of each twin critic, authors' code; DESIGN 4.7
+        phi: Φ, perturbation range in units of max_action, authors' code; DESIGN 4.7
+        lmbda: λ of the soft clipped double-Q target, authors' code; DESIGN 4.7
+        target_candidates: n per next state in the target, authors' code; DESIGN 4.7
+        select_candidates: n per state at selection, DESIGN 4.7 (the authors' code later: 100)
+        gamma: discount γ, authors' code; DESIGN 4.7
+        tau: τ of the soft target updates, authors' code; DESIGN 4.7
+        batch_size: minibatch size, authors' code; DESIGN 4.7
+        vae_lr: VAE learning rate, Adam default, authors' code; DESIGN 4.7
+        actor_lr: perturbation model learning rate, authors' code; DESIGN 4.7
+        critic_lr: critics' learning rate, authors' code; DESIGN 4.7
+    """
+
+    vae_hidden: tuple[int, ...] = (750, 750)
+    latent_dim: int | None = None
+    log_std_min: float = -4.0
+    log_std_max: float = 15.0
+    latent_clip: float = 0.5
+    kl_weight: float = 0.5
+    actor_hidden: tuple[int, ...] = (400, 300)
+    critic_hidden: tuple[int, ...] = (400, 300)
+    phi: float = 0.05
+    lmbda: float = 0.75
+    target_candidates: int = 10
+    select_candidates: int = 10
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 100
+    vae_lr: float = 1e-3
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
 
 
 class BCQState(NamedTuple):

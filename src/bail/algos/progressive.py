@@ -44,11 +44,17 @@ from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
 
 @dataclass(frozen=True)
 class ProgressiveConfig:
-    """Progressive BAIL's own settings; p comes from SelectionConfig.fraction, as for static BAIL."""
+    """Progressive BAIL's own settings (``[progressive]``); p comes from SelectionConfig.fraction,
+    as for static BAIL.
 
-    minibatch: int = 1000  # b, the envelope's minibatch of Table 2; the authors' code: batch_size = 1000
-    anneal_updates: int = 0  # > 0: p_t from 1 to p linearly over this many iterations; 0: constant p,
-    #                          the authors' later code's default (pct_anneal_type = "constant")
+    Attributes:
+        minibatch: b, the envelope's minibatch of Table 2; the authors' code: batch_size = 1000
+        anneal_updates: > 0: p_t from 1 to p linearly over this many iterations; 0: constant p,
+            the authors' later code's default (pct_anneal_type = "constant")
+    """
+
+    minibatch: int = 1000
+    anneal_updates: int = 0
 
 
 class ProgressiveState(NamedTuple):

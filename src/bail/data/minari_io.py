@@ -80,7 +80,39 @@ def read_minari(dataset_id: str) -> dict[str, Any]:
     return raw
 
 
-def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> None:
+def describe_for_minari(batch: Batch) -> str:
+    """The dataset description ``export_minari`` stores: where the batch came from."""
+    a = batch.attrs
+    what = f"{len(batch)} transitions"
+    if a.get("agent"):
+        noise = f", exploration σ = {a['noise']}" if a.get("noise") is not None else ""
+        seed = f", seed {a['seed']}" if a.get("seed") is not None else ""
+        what = (f"The replay buffer of a {str(a['agent']).upper()} agent trained online on "
+                f"{a.get('env_id') or 'an unknown environment'} for {a.get('steps', len(batch))} "
+                f"steps ({what}{noise}{seed}), recorded by bail")
+    else:
+        what = f"A batch of {what}" + (f" on {a['env_id']}" if a.get("env_id") else "")
+    parts = [what + "."]
+    if a.get("final_policy_mean") is not None:
+        std = f" ± {float(a['final_policy_std']):.1f}" if a.get("final_policy_std") is not None else ""
+        parts.append(f"Final behaviour policy return {float(a['final_policy_mean']):.1f}{std}.")
+    if a.get("command"):
+        parts.append(f"Command: {a['command']}.")
+    parts.append("Exported by bail from a Batch.")
+    return " ".join(parts)
+
+
+def _float32_box(space: Any) -> Any:
+    """``space`` (a Box) declared with float32, the dtype the batch stores (MuJoCo envs declare float64)."""
+    from gymnasium.spaces import Box
+
+    if space.dtype == np.float32:
+        return space
+    return Box(space.low.astype(np.float32), space.high.astype(np.float32), space.shape, np.float32)
+
+
+def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None, overwrite: bool = False,
+                  author: str | None = None) -> None:
     """Write ``batch`` as a new local Minari dataset ``dataset_id``; returns nothing.
 
     The flat arrays are split into episodes at ``batch.episode_ends()``; an episode's
@@ -91,8 +123,13 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> N
 
     ``env_id`` (default: ``batch.env_id``) names a registered Gymnasium env: its spaces are
     used, the data must fit them, and its spec is stored. An unknown explicit ``env_id``
-    raises ``EnvError``; without a usable env, Box spaces are built from the data. An existing
-    id raises ``DatasetError``; a failed write removes the partial dataset.
+    raises ``EnvError``; without a usable env, Box spaces are built from the data. The
+    observation space is declared float32, the dtype of the stored observations.
+
+    The dataset's author is ``author``, else the batch's ``author`` attribute, else
+    ``bail <version>``; its description says how the batch was collected (``describe_for_minari``).
+    An existing id raises ``DatasetError`` unless ``overwrite``, which replaces it (the old
+    dataset is restored if the write fails); a failed write removes the partial dataset.
     """
     import gymnasium as gym
     import minari
@@ -106,8 +143,9 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> N
         raise DatasetError(f"{where}: malformed Minari id (expected "
                            "[namespace/]name-v<version>, e.g. bail/hopper-medium-v0)") from None
     path = minari.storage.get_dataset_path(dataset_id)
-    if path.exists():
-        raise DatasetError(f"{where}: already exists in local Minari storage ({path})")
+    if path.exists() and not overwrite:
+        raise DatasetError(f"{where}: already exists in local Minari storage ({path}); "
+                           "pass --overwrite to replace it")
 
     env = _make_env(env_id, batch.env_id)
     try:
@@ -121,6 +159,7 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> N
                        for s in (obs_space, act_space)):
                 raise EnvError(f"{env.spec.id}: only flat Box observation and action spaces "
                                "can be exported")
+            obs_space = _float32_box(obs_space)
             batch = validate_batch(batch, source=where, obs_dim=obs_space.shape[0],
                                    act_low=act_space.low, act_high=act_space.high)
         attrs = dict(batch.attrs, **({"env_id": env.spec.id} if env is not None else {}))
@@ -143,23 +182,40 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None) -> N
                 actions=batch.actions[steps], rewards=batch.rewards[steps],
                 terminations=batch.terminals[steps].copy(), truncations=truncations))
 
+        if author is None:
+            author = str(attrs.get("author") or f"bail {attrs.get('version') or bail_version()}")
+        old = None
+        if path.exists():  # overwrite: set the old dataset aside until the new one is written
+            old = path.with_name(f"{path.name}.replaced")
+            shutil.rmtree(old, ignore_errors=True)
+            path.rename(old)
         try:
             with warnings.catch_warnings():  # minari nags about every optional metadata field
                 warnings.filterwarnings("ignore", message=r".*(is set to None|env_spec is None)")
                 dataset = minari.create_dataset_from_buffers(
                     dataset_id, buffers, env=env, observation_space=obs_space,
                     action_space=act_space, algorithm_name=str(attrs.get("agent", "bail")),
-                    description="exported by bail from a Batch",
+                    author=author, description=describe_for_minari(batch),
                     data_format="hdf5", jpeg_encoding=False)
                 dataset.storage.update_metadata({ATTRS_KEY: attrs_json})
         except BaseException as e:
             shutil.rmtree(path, ignore_errors=True)
+            if old is not None:
+                old.rename(path)
             if isinstance(e, (OSError, ValueError)):
                 raise DatasetError(f"{where}: cannot write ({one_line(e)})") from e
             raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     finally:
         if env is not None:
             env.close()
+
+
+def bail_version() -> str:
+    from bail import __version__
+
+    return __version__
 
 
 def _make_env(explicit: str | None, from_attrs: str | None) -> Any:

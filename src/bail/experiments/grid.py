@@ -14,12 +14,14 @@ Example (``experiments/quick.toml``)::
     algos = ["bail", "bcq", "bc", "no-clip"]      # algorithm names or [variants] names
 
     [train]                                       # TrainConfig fields shared by every cell
-    updates = 20000
-    eval_every = 2000
+    updates = 20000                               # (any key of a run's config.json but the cell's
+    eval_every = 2000                             # own dataset, env_id, algo and seed)
+    bc.batch_size = 256                           # nested tables too: [train.bc] batch_size = 256
 
     [variants]                                    # named ablations of an algorithm
-    no-clip = { algo = "bail", clip = false }
+    no-clip = { algo = "bail", clip = false }     # clip, augment, fraction: short for selection keys
     bcq = { algo = "bcq", seeds = [0] }           # a variant's own seeds replace the top-level list
+    big-k = { algo = "bail", selection = { envelope = { K = 100000 } } }  # any [train] key
 
     [[batches]]                                   # a batch collected by the sweep
     env = "Walker2d-v5"
@@ -41,8 +43,8 @@ from pathlib import Path
 from typing import Any
 
 from bail.agents import AGENTS
-from bail.algos.bail import SelectionConfig
 from bail.collect import CollectConfig
+from bail.config import apply_overrides, merge, table_keys
 from bail.envs import env_spaces
 from bail.errors import ConfigError
 from bail.train import ALGOS, TrainConfig, shipped_batch_path
@@ -52,8 +54,11 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-TRAIN_KEYS = ("updates", "eval_every", "eval_episodes", "clip_actions")
-VARIANT_KEYS = ("algo", "clip", "augment", "fraction", "seeds")
+CELL_KEYS = ("dataset", "env_id", "algo", "seed")  # TrainConfig fields every cell sets itself
+TRAIN_KEYS = tuple(k for k in table_keys(TrainConfig) if k not in CELL_KEYS)
+SHORT_VARIANT_KEYS = {"clip": ("selection", "envelope", "clip"), "augment": ("selection", "augment"),
+                      "fraction": ("selection", "fraction")}
+VARIANT_KEYS = ("algo", "seeds", *SHORT_VARIANT_KEYS, *TRAIN_KEYS)
 BATCH_KEYS = ("env", "agent", "noise", "steps", "seeds", "start_steps", "dataset", "name")
 
 
@@ -63,16 +68,28 @@ class Variant:
 
     name: str
     algo: str
-    clip: bool = True  # appendix B.3 clipping of the envelope
-    augment: str = "concat"  # §4.1 augmentation
-    fraction: float = 0.25  # p of §4.2
+    clip: bool | None = None  # appendix B.3 clipping of the envelope; None: [train]'s
+    augment: str | None = None  # §4.1 augmentation; None: [train]'s
+    fraction: float | None = None  # p of §4.2; None: [train]'s
     seeds: tuple[int, ...] | None = None  # training seeds of this variant; None: the sweep's seeds
+    overrides: dict[str, Any] = field(default_factory=dict)  # any other TrainConfig keys, nested
+
+    def settings(self) -> dict[str, Any]:
+        """The variant's TrainConfig keys as one nested table (the short keys expanded)."""
+        table: dict[str, Any] = {}
+        for key, path in SHORT_VARIANT_KEYS.items():
+            value = getattr(self, key)
+            if value is not None:
+                nested: Any = value
+                for part in reversed(path):
+                    nested = {part: nested}
+                table = merge(table, nested)
+        return merge(self.overrides, table)
 
     def train_config(self, base: TrainConfig) -> TrainConfig:
-        """``base`` with this variant's algorithm and selection settings."""
-        selection = SelectionConfig(fraction=self.fraction, augment=self.augment,
-                                    envelope=replace(base.selection.envelope, clip=self.clip))
-        return replace(base, algo=self.algo, selection=selection)
+        """``base`` with this variant's algorithm and settings."""
+        where = f"[variants.{self.name}]"
+        return replace(apply_overrides(base, self.settings(), where, allowed=TRAIN_KEYS), algo=self.algo)
 
 
 @dataclass(frozen=True)
@@ -122,6 +139,14 @@ def _table(d: Any, where: str, keys: tuple[str, ...]) -> dict[str, Any]:
     return d
 
 
+def _no_cell_keys(table: Any, where: str) -> None:
+    """ConfigError for a [train] or [variants] key that the sweep sets per cell."""
+    given = [k for k in CELL_KEYS if isinstance(table, dict) and k in table]
+    if given:
+        raise ConfigError(f"{where}: {given[0]} is set by the sweep for each cell (dataset and env_id "
+                          "by [[batches]], algo by algos or [variants], seed by seeds); remove it")
+
+
 def _int_list(x: Any) -> bool:
     return isinstance(x, list) and bool(x) and all(isinstance(i, int) and not isinstance(i, bool) for i in x)
 
@@ -152,25 +177,38 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
     vspec = spec.get("variants", {})
     if not isinstance(vspec, dict):
         raise ConfigError("[variants] must be a table")
+    _no_cell_keys(spec.get("train", {}), "[train]")
+    base = apply_overrides(TrainConfig(), spec.get("train", {}), "[train]", allowed=TRAIN_KEYS)
     for name, v in vspec.items():
-        v = dict(_table(v, f"[variants.{name}]", VARIANT_KEYS))
-        if v.get("algo") not in ALGOS:
-            raise ConfigError(f"[variants.{name}]: algo must be one of {', '.join(ALGOS)}")
+        where = f"[variants.{name}]"
+        _no_cell_keys({k: x for k, x in v.items() if k != "algo"} if isinstance(v, dict) else v, where)
+        v = dict(_table(v, where, VARIANT_KEYS))
+        if "algo" not in v:
+            raise ConfigError(f"{where}: algo is required (one of {', '.join(ALGOS)})")
+        if v["algo"] not in ALGOS:
+            raise ConfigError(f"{where}: unknown algo {v['algo']!r}; choose from {', '.join(ALGOS)}")
         if "seeds" in v:
             if not _int_list(v["seeds"]):
-                raise ConfigError(f"[variants.{name}]: seeds must be a non-empty list of integers")
+                raise ConfigError(f"{where}: seeds must be a non-empty list of integers")
             v["seeds"] = tuple(v["seeds"])
-        try:
-            variants[name] = Variant(name, **v)
-        except TypeError as e:
-            raise ConfigError(f"[variants.{name}]: {e}") from None
+        short = {k: v.pop(k) for k in SHORT_VARIANT_KEYS if k in v}
+        algo, own_seeds = v.pop("algo"), v.pop("seeds", None)
+        variant = Variant(name, algo, seeds=own_seeds, overrides=v, **short)
+        for key, path in SHORT_VARIANT_KEYS.items():  # a short key and its long form both set
+            table: Any = v
+            for part in path:
+                table = table.get(part, {}) if isinstance(table, dict) else {}
+            if key in short and table != {}:
+                raise ConfigError(f"{where}: {key} and {'.'.join(path)} set the same field; keep one")
+        variant.train_config(base)  # a malformed setting fails here, naming its variant
+        variants[name] = variant
     algos = spec.get("algos", ["bail"])
-    if not isinstance(algos, list) or not algos or any(a not in variants for a in algos):
-        raise ConfigError(f"algos must list names from {', '.join(variants)}")
-    try:
-        base = TrainConfig(**_table(spec.get("train", {}), "[train]", TRAIN_KEYS))
-    except TypeError as e:
-        raise ConfigError(f"[train]: {e}") from None
+    if not isinstance(algos, list) or not algos:
+        raise ConfigError(f"algos must be a non-empty list of names from {', '.join(variants)}")
+    for a in algos:
+        if a not in variants:
+            raise ConfigError(f"algos: unknown algorithm or variant {a!r}; choose from {', '.join(variants)} "
+                              "(or define it in [variants])")
     batches = spec.get("batches")
     if not isinstance(batches, list) or not batches:
         raise ConfigError("a sweep needs at least one [[batches]] entry")

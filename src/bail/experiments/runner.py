@@ -72,8 +72,27 @@ def _new_spec(sweep: Sweep, out: Path) -> dict | None:
     except (OSError, ValueError) as e:
         raise ConfigError(f"{path}: unreadable ({e})") from None
     if stored != spec:
-        raise ConfigError(f"{out}: holds a different sweep (sweep.json differs); choose another --out")
+        key, was, now = _first_difference(stored, spec)
+        raise ConfigError(f"{out}: holds a different sweep: {key} is {was} in its sweep.json but {now} "
+                          "in the sweep file; choose another --out")
     return None
+
+
+_MISSING = object()
+
+
+def _first_difference(a, b, where: str = "") -> tuple[str, str, str]:
+    """(dotted key, value in ``a``, value in ``b``) of the first place nested ``a`` and ``b`` differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in [*a, *(k for k in b if k not in a)]:
+            if a.get(k, _MISSING) != b.get(k, _MISSING):
+                return _first_difference(a.get(k, _MISSING), b.get(k, _MISSING), f"{where}.{k}" if where else k)
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (x, y) in enumerate(zip(a, b)):
+            if x != y:
+                return _first_difference(x, y, f"{where}[{i}]")
+    show = lambda v: "absent" if v is _MISSING else repr(v)  # noqa: E731
+    return where or "the specification", show(a), show(b)
 
 
 class _Inline:
