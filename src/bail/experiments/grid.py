@@ -186,7 +186,7 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
         if "algo" not in v:
             raise ConfigError(f"{where}: algo is required (one of {', '.join(ALGOS)})")
         if v["algo"] not in ALGOS:
-            raise ConfigError(f"{where}: unknown algo {v['algo']!r}; choose from {', '.join(ALGOS)}")
+            raise ConfigError(f"{where}: algo must be one of {', '.join(ALGOS)}, got {v['algo']!r}")
         if "seeds" in v:
             if not _int_list(v["seeds"]):
                 raise ConfigError(f"{where}: seeds must be a non-empty list of integers")
@@ -204,11 +204,11 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
         variants[name] = variant
     algos = spec.get("algos", ["bail"])
     if not isinstance(algos, list) or not algos:
-        raise ConfigError(f"algos must be a non-empty list of names from {', '.join(variants)}")
+        raise ConfigError(f"algos must list names from {', '.join(variants)}")
     for a in algos:
         if a not in variants:
-            raise ConfigError(f"algos: unknown algorithm or variant {a!r}; choose from {', '.join(variants)} "
-                              "(or define it in [variants])")
+            raise ConfigError(f"algos must list names from {', '.join(variants)} (or define them in "
+                              f"[variants]); got unknown {a!r}")
     batches = spec.get("batches")
     if not isinstance(batches, list) or not batches:
         raise ConfigError("a sweep needs at least one [[batches]] entry")
