@@ -14,7 +14,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys  # noqa: E402
 import warnings  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from bail.errors import BailError, CheckpointError, ConfigError  # noqa: E402
@@ -71,9 +70,10 @@ def _negative_name(path: str) -> str:
     return _option_name(".".join([*parents, "no_" + leaf]))
 
 
-def add_config_options(parser: argparse.ArgumentParser, cls: type, short: dict[str, tuple[str, ...]] = {},
-                       types: dict = {}, choices: dict = {}, negative: dict[str, tuple[str, ...]] = {},
-                       groups: dict[str, str] = {}) -> None:
+def add_config_options(parser: argparse.ArgumentParser, cls: type,
+                       short: dict[str, tuple[str, ...]] | None = None, types: dict | None = None,
+                       choices: dict | None = None, negative: dict[str, tuple[str, ...]] | None = None,
+                       groups: dict[str, str] | None = None, only=None) -> None:
     """One option per leaf field of the config dataclass ``cls`` (nested ones included), generated
     from the dataclasses (bail.config.config_fields), so that new fields appear by themselves.
 
@@ -81,12 +81,17 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type, short: dict[s
     for ``selection.fraction``); a boolean field is a flag with a ``--a.no-b-c`` negation (and the
     short names in ``negative``); ``types`` and ``choices`` refine the parsing of some fields. The
     help text is the field's docstring entry and its default. Values land in the namespace only when
-    given, under ``CONFIG_DEST + path`` (see :func:`given_config`).
+    given, under ``CONFIG_DEST + path`` (see :func:`given_config`). ``only(path)``, if given,
+    picks the fields to offer.
     """
     from bail.config import config_fields, format_default
 
+    short, types, choices = short or {}, types or {}, choices or {}
+    negative, groups = negative or {}, groups or {}
     made: dict[str, argparse._ArgumentGroup] = {}
     for f in config_fields(cls):
+        if only is not None and not only(f.path):
+            continue
         table = f.path.rpartition(".")[0]
         if table not in made:
             title = groups.get(table, f"[{table}] settings" if table else None)
@@ -163,15 +168,16 @@ def _default_out(dataset: str | None, algo: str, seed: int) -> Path:
 RECORD_KEYS = ("resolved_env_id", "resolved_dataset", "bail_version")
 
 
-def train_config(args) -> "TrainConfig":  # noqa: F821
-    """The run's TrainConfig: the defaults (or, with --resume, the run's own config.json), then
+def train_config(args):
+    """The run's TrainConfig (of ``bail train`` or ``bail envelope``): the defaults (or, with --resume, the run's own config.json), then
     the --config file, then the options given on the command line."""
     from bail.config import apply_overrides, read_table_file
     from bail.train import TrainConfig, read_config
 
-    if args.resume and not args.out:
+    resume = getattr(args, "resume", False)
+    if resume and not args.out:
         raise ConfigError("--resume needs --out, the run directory to continue")
-    config = read_config(Path(args.out)) if args.resume else TrainConfig()
+    config = read_config(Path(args.out)) if resume else TrainConfig()
     if args.config:
         config = apply_overrides(config, read_table_file(args.config, ignore=RECORD_KEYS), where=args.config)
     return apply_overrides(config, given_config(args), where="command line")
@@ -197,14 +203,16 @@ def cmd_train(args) -> None:
 
 
 def cmd_envelope(args) -> None:
-    from bail.algos.bail import SelectionConfig, batch_returns
+    from bail.algos.bail import batch_returns
     from bail.envelope import envelope_stats, fit_envelope
     from bail.plots import plot_envelope
     from bail.train import prepare_batch
 
-    batch, env_id, _, _ = prepare_batch(args.dataset, args.env)
-    G = batch_returns(batch, SelectionConfig(augment=args.augment))
-    env = fit_envelope(batch.observations, G, seed=args.seed, progress=not args.quiet, clip=not args.no_clip)
+    config = train_config(args)
+    batch, env_id, _, _ = prepare_batch(config.dataset, config.env_id, config.clip_actions)
+    G = batch_returns(batch, config.selection)
+    env = fit_envelope(batch.observations, G, seed=config.seed, progress=not args.quiet,
+                       config=config.selection.envelope)
     V = env.fitted_values
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
     print(f"fitted on {len(batch)} transitions, best epoch {env.best_epoch} of {len(env.history)}")
@@ -350,22 +358,25 @@ def build_parser() -> argparse.ArgumentParser:
         groups={"": "run settings"})
     t.set_defaults(func=cmd_train)
 
-    e = sub.add_parser("envelope", help="fit the upper envelope, print fit statistics, plot Figure 1")
-    e.add_argument("--dataset", help="batch file or minari:<id> (default: the shipped batch)")
-    e.add_argument("--env", help="Gymnasium env id to check the data against (default: the batch's)")
+    e = sub.add_parser("envelope", help="fit the upper envelope, print fit statistics, plot Figure 1",
+                       description="Fit the upper envelope as bail train would for BAIL, with the "
+                       "[selection] settings of the options below or of --config (a run file; its "
+                       "other keys are checked but unused).")
+    e.add_argument("--config", metavar="FILE", help="TOML run file, as for bail train --config (default: none)")
     e.add_argument("--out", default="envelope.png", help="plot file (PNG)")
-    e.add_argument("--augment", choices=list(AUGMENT_MODES), default="concat",
-                   help="§4.1 augmentation of the returns")
-    e.add_argument("--no-clip", action="store_true", help="do not clip the envelope (appendix B.3 ablation)")
-    e.add_argument("--seed", type=int, default=0, help="seed of the envelope fit")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_config_options(
+        e, TrainConfig, short={**TRAIN_SHORT, "env_id": ("--env",)},
+        types={"selection.fraction": _fraction}, choices={"selection.augment": AUGMENT_MODES},
+        negative={"selection.envelope.clip": ("--no-clip",)}, groups={"": "data"},
+        only=lambda path: path in ("dataset", "env_id", "seed", "clip_actions") or path.startswith("selection."))
     e.set_defaults(func=cmd_envelope)
 
     v = sub.add_parser("evaluate", help="roll out a saved policy")
     v.add_argument("--policy", required=True, help="run directory or policy.safetensors (required)")
     v.add_argument("--env", help="Gymnasium env id (default: the one stored with the policy)")
     v.add_argument("--episodes", type=_positive, default=10, help="evaluation episodes")
-    v.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset")
+    v.add_argument("--seed", type=int, default=0, help="episode i resets its environment with seed SEED + i")
     v.set_defaults(func=cmd_evaluate)
 
     c = sub.add_parser("collect", help="train a behaviour agent and record its replay buffer")

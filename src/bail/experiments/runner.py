@@ -91,8 +91,11 @@ def _first_difference(a, b, where: str = "") -> tuple[str, str, str]:
         for i, (x, y) in enumerate(zip(a, b)):
             if x != y:
                 return _first_difference(x, y, f"{where}[{i}]")
-    show = lambda v: "absent" if v is _MISSING else repr(v)  # noqa: E731
-    return where or "the specification", show(a), show(b)
+    return where or "the specification", _show(a), _show(b)
+
+
+def _show(value) -> str:
+    return "absent" if value is _MISSING else repr(value)
 
 
 class _Inline:
