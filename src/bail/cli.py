@@ -105,9 +105,9 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type,
             action = where.add_argument(*names, *off, action=_Flag, negative=off,
                                         help=f"{doc} (default: {format_default(f.default)})", **common)
         else:
-            from bail.config import _optional
+            from bail.config import strip_optional
 
-            base, optional = _optional(f.type)
+            base, optional = strip_optional(f.type)
             nargs = None
             if getattr(base, "__origin__", None) is tuple:
                 base, nargs = base.__args__[0], "+"

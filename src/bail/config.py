@@ -103,7 +103,7 @@ def table_keys(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in fields(cls))
 
 
-def _optional(tp: Any) -> tuple[Any, bool]:
+def strip_optional(tp: Any) -> tuple[Any, bool]:
     """(the type without None, whether None is allowed)."""
     if typing.get_origin(tp) in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -114,7 +114,7 @@ def _optional(tp: Any) -> tuple[Any, bool]:
 
 def type_name(tp: Any) -> str:
     """A user-facing name for a field type: "integer", "list of integers", ..."""
-    base, optional = _optional(tp)
+    base, optional = strip_optional(tp)
     if typing.get_origin(base) is tuple:
         name = f"list of {type_name(typing.get_args(base)[0])}s"
     else:
@@ -125,7 +125,7 @@ def type_name(tp: Any) -> str:
 def check_value(path: str, tp: Any, value: Any, where: str = "") -> Any:
     """``value`` converted to field type ``tp`` (an int for a float, a list for a tuple), or
     ConfigError naming ``path`` and the expected type."""
-    base, optional = _optional(tp)
+    base, optional = strip_optional(tp)
     if value is None and optional:
         return None
     ok, out = False, value
@@ -263,6 +263,6 @@ def format_default(value: Any) -> str:
     return str(value)
 
 
-__all__ = ["ConfigField", "apply_overrides", "changed_fields", "check_value", "config_fields",
+__all__ = ["ConfigField", "apply_overrides", "strip_optional", "changed_fields", "check_value", "config_fields",
            "field_docs", "format_default", "get_path", "merge", "nest", "read_table_file",
            "table_keys", "type_name"]
