@@ -25,33 +25,56 @@ ENSEMBLE_RULES = ("mean", "min", "best")
 
 @dataclass(frozen=True)
 class EnvelopeConfig:
-    hidden: tuple[int, ...] = (128, 128)  # paper Table 2
-    K: float = 10_000.0  # penalty for V < G, paper Table 2
-    lr: float = 3e-3  # Adam, paper Table 2
-    weight_decay: float = 2e-2  # L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
-    batch_size: int = 1000  # our choice: the paper gives none (the authors' code uses 800)
-    holdout: float = 0.2  # validation fraction for early stopping (§4.1); the fraction is our choice
-    # The fit's budget and patience are counted in Adam updates (issue 13): the authors' code counts
-    # 50 epochs with a patience of 4 epochs, which on the paper's 1 M-point batches (800 k training
-    # points, minibatch 1000: 800 updates an epoch) is 40 000 updates and 3 200 updates. Counted in
-    # epochs, a 20 k-point batch (16 updates an epoch) would stop after ~50 updates on a transient
-    # minimum of the validation loss, far above the returns. See fit_envelope for the schedule.
-    max_updates: int = 40_000  # at most this many updates: the authors' 50 epochs × 800 at 1 M points
-    patience_updates: int = 3_200  # stop after this many updates without a better validation loss:
-    # the authors' 4 epochs × 800 at 1 M points
-    val_every: int = 800  # updates between validation checks, rounded down to whole epochs (at
-    # least one epoch): once an epoch at 1 M points, as in the authors' code; our choice elsewhere
-    max_epochs: int | None = None  # set (or set patience) to count in epochs as the authors' code does
-    # (default there 50), validating every epoch: the paper's behaviour at any size (ablation)
-    patience: int | None = None  # epochs without a better validation loss, with max_epochs (default 4)
-    out_scale: float = 3e-3  # small-initialised output layer, our choice (not in the paper)
-    normalize_states: bool = False  # optional state standardisation (not in the paper)
-    clip: bool = True  # appendix B.3
-    ensemble: int = 1  # N envelopes fitted together from different initialisations and hold-out
-    # splits and combined by ensemble_rule (paper §6, first avenue); 1 = the paper's single envelope
-    ensemble_rule: str = "mean"  # how N > 1 envelopes combine: mean | min (pointwise) | best (the
-    # member with the lowest validation loss: §6's "heuristic to pick the upper envelope"); our choice
-    clip_window: int = 10_000  # appendix B.3's W on 1 M points; W = min(clip_window, ⌈m/100⌉) is our scaling
+    """The upper envelope's network and fit (eq. (3), Table 2, appendix B.3): ``[selection.envelope]``.
+
+    The fit's budget and patience are counted in Adam updates: the authors' code counts 50 epochs
+    with a patience of 4 epochs, which on the paper's 1 M-point batches (800 k training points,
+    minibatch 1000: 800 updates an epoch) is 40 000 and 3 200 updates. Counted in epochs, a
+    20 k-point batch (16 updates an epoch) would stop after ~50 updates on a transient minimum of
+    the validation loss, far above the returns. See :func:`fit_schedule`.
+
+    Attributes:
+        hidden: hidden layer sizes of the envelope network, paper Table 2
+        K: penalty for V < G, paper Table 2
+        lr: learning rate, Adam, paper Table 2
+        weight_decay: L2 λ, paper Table 2 (coupled, as PyTorch Adam's weight_decay)
+        batch_size: minibatch size; our choice: the paper gives none (the authors' code uses 800)
+        holdout: validation fraction for early stopping (§4.1); the fraction is our choice
+        max_updates: at most this many updates: the authors' 50 epochs × 800 at 1 M points
+        patience_updates: stop after this many updates without a better validation loss: the
+            authors' 4 epochs × 800 at 1 M points
+        val_every: updates between validation checks, rounded down to whole epochs (at least one
+            epoch): once an epoch at 1 M points, as in the authors' code; our choice elsewhere
+        max_epochs: set (or set patience) to count in epochs as the authors' code does (default
+            there 50), validating every epoch: the paper's behaviour at any size (ablation)
+        patience: epochs without a better validation loss, with max_epochs (default 4)
+        out_scale: small-initialised output layer, our choice (not in the paper)
+        normalize_states: optional state standardisation (not in the paper)
+        clip: clip the envelope at C, appendix B.3
+        ensemble: N envelopes fitted together from different initialisations and hold-out splits
+            and combined by ensemble_rule (paper §6, first avenue); 1 = the paper's single envelope
+        ensemble_rule: how N > 1 envelopes combine: mean | min (pointwise) | best (the member with
+            the lowest validation loss: §6's "heuristic to pick the upper envelope"); our choice
+        clip_window: appendix B.3's W on 1 M points; W = min(clip_window, ⌈m/100⌉) is our scaling
+    """
+
+    hidden: tuple[int, ...] = (128, 128)
+    K: float = 10_000.0
+    lr: float = 3e-3
+    weight_decay: float = 2e-2
+    batch_size: int = 1000
+    holdout: float = 0.2
+    max_updates: int = 40_000
+    patience_updates: int = 3_200
+    val_every: int = 800
+    max_epochs: int | None = None
+    patience: int | None = None
+    out_scale: float = 3e-3
+    normalize_states: bool = False
+    clip: bool = True
+    ensemble: int = 1
+    ensemble_rule: str = "mean"
+    clip_window: int = 10_000
 
 
 class _Clipped:

@@ -31,17 +31,32 @@ SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "high
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    fraction: float = 0.25  # p, paper §4.2 ("p = 25") and Table 3
-    augment: str = "concat"  # §4.1 augmentation: concat | wrap | none
-    gamma: float = 0.99  # paper Table 2
-    horizon: int = 1000  # H, where the augmented sum stops (§4.1: "when the discounting reduces the
-    # contribution of the rewards to a negligible amount"; 1000 terms, 0.99¹⁰⁰⁰ ≈ 4e-5, is our choice)
-    td_x: float = 0.96  # x of BAIL-TD, eq. (5), paper Table 3
-    # bail-weighted (paper §6, third avenue; bail.selection.imitation_weights):
-    weight_beta: float | None = None  # β of the weights exp(min(G/V − 1, 0)/β); None: set from weight_fraction
-    weight_fraction: float | None = None  # target effective fraction (Σw)²/(m·Σw²) that sets β; None: p
-    # (fraction), so that p keeps its meaning: as many effective pairs as BAIL imitates; our choice
-    weight_pool: float = 1.0  # imitate the top weight_pool of the pairs by G/V, weighted (1: all pairs); our choice
+    """Returns, envelope and best-action selection (Algorithm 1, steps 1-3): ``[selection]``.
+
+    Attributes:
+        fraction: selected fraction p, paper §4.2 ("p = 25") and Table 3
+        augment: §4.1 augmentation: concat | wrap | none
+        gamma: discount γ, paper Table 2
+        horizon: H, where the augmented sum stops (§4.1: "when the discounting reduces the
+            contribution of the rewards to a negligible amount"; 1000 terms, 0.99¹⁰⁰⁰ ≈ 4e-5, is our choice)
+        td_x: x of BAIL-TD, eq. (5), paper Table 3
+        weight_beta: bail-weighted (paper §6, third avenue; bail.selection.imitation_weights): β of
+            the weights exp(min(G/V − 1, 0)/β); none: set from weight_fraction
+        weight_fraction: bail-weighted's target effective fraction (Σw)²/(m·Σw²) that sets β; none:
+            p (fraction), so that p keeps its meaning: as many effective pairs as BAIL imitates; our choice
+        weight_pool: bail-weighted imitates the top weight_pool of the pairs by G/V, weighted (1:
+            all pairs); our choice
+        envelope: the upper envelope's settings (EnvelopeConfig)
+    """
+
+    fraction: float = 0.25
+    augment: str = "concat"
+    gamma: float = 0.99
+    horizon: int = 1000
+    td_x: float = 0.96
+    weight_beta: float | None = None
+    weight_fraction: float | None = None
+    weight_pool: float = 1.0
     envelope: EnvelopeConfig = EnvelopeConfig()
 
 
