@@ -4,6 +4,7 @@ import hashlib
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -61,7 +62,7 @@ def test_export_then_train_from_minari(tiny_h5, tmp_path, capsys, monkeypatch):
 
 def brute_force_concat_returns(rewards, gamma=0.99, horizon=1000):
     """Eq. (1) with §4.1's augmentation on a buffer without terminals: the following episodes are
-    concatenated and the sum runs on for H terms (DESIGN's H = 1000), or to the buffer's end."""
+    concatenated and the sum runs on for H terms (H = 1000, docs/design.md §4.2), or to the buffer's end."""
     G = np.zeros(len(rewards))
     for i in range(len(rewards)):
         r = rewards[i:i + horizon].astype(np.float64)
@@ -211,3 +212,34 @@ def test_train_and_evaluate_bcq_and_progressive(tiny_h5, tmp_path, capsys, algo,
     assert len(lines) == 3
     assert main(["evaluate", "--policy", str(out), "--episodes", "2"]) == 0
     assert "Hopper-v5: return" in capsys.readouterr().out
+
+
+def test_ctrl_c_says_where_progress_is_and_how_to_continue(tiny_h5, tmp_path, capsys, monkeypatch):
+    run = tmp_path / "run"
+
+    def interrupted(config, out, progress=True, resume=False):
+        Path(out).mkdir()
+        (Path(out) / "config.json").write_text("{}")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bail.train, "train", interrupted)
+    assert main(["train", "--dataset", str(tiny_h5), "--out", str(run), "--quiet"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"bail: interrupted; progress is saved in {run}; continue with: bail train --resume --out {run}"
+
+    def interrupted_early(config, out, progress=True, resume=False):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bail.train, "train", interrupted_early)
+    argv = ["train", "--dataset", str(tiny_h5), "--out", str(tmp_path / "new"), "--quiet"]
+    assert main(argv) == 130
+    assert capsys.readouterr().err.strip().endswith(f"start again with: bail {' '.join(argv)}")
+
+
+def test_train_summary_and_plot(tiny_h5, tmp_path, capsys):
+    run = tmp_path / "bc"
+    out = run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--out", str(run), *FAST], capsys)
+    assert f"learning curve: bail plot {run}" in out and f"run directory: {run} (" in out
+    out = run_ok(["plot", str(run), "--out", str(tmp_path / "c.png")], capsys)
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    run_user_error(["plot", str(tmp_path), "--out", str(tmp_path / "d.png")], capsys)

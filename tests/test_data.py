@@ -1,4 +1,4 @@
-"""Tests for bail.data: Batch episode ends, validation, HDF5 / npz / Minari I/O (DESIGN 4.1, 5)."""
+"""Tests for bail.data: Batch episode ends, validation, HDF5 / npz / Minari I/O (docs/design.md §4.1, 5)."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def as_dict(batch: Batch) -> dict[str, np.ndarray]:
 
 
 def ends_loop(batch: Batch) -> np.ndarray:
-    """Reference: the plainest loop over DESIGN 4.1's rule."""
+    """Reference: the plainest loop over docs/design.md §4.1's rule."""
     m = len(batch)
     out = np.zeros(m, bool)
     for i in range(m):

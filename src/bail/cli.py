@@ -1,4 +1,4 @@
-"""The ``bail`` command (DESIGN 6). Thin: parse arguments into configs, call the library.
+"""The ``bail`` command (docs/design.md §6). Thin: parse arguments into configs, call the library.
 
 Every project error (BailError) becomes one line on stderr and exit status 2.
 """
@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import os
 
-# NumPy's small-matrix products in roll-outs are fastest single-threaded (DESIGN 3); this only
+# NumPy's small-matrix products in roll-outs are fastest single-threaded (docs/design.md §3); this only
 # takes effect if set before NumPy is first imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import shlex  # noqa: E402
 import sys  # noqa: E402
+import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -188,9 +190,19 @@ def cmd_train(args) -> None:
 
     config = train_config(args)
     out = Path(args.out) if args.out else _default_out(config.dataset, config.algo, config.seed)
+
+    def where_to_continue() -> str:
+        if (out / "config.json").exists():
+            return f"progress is saved in {out}; continue with: bail train --resume --out {shlex.quote(str(out))}"
+        return f"nothing was saved yet; start again with: {_command(args.argv)}"
+    args.on_interrupt = where_to_continue
+    tic = time.perf_counter()
     result = train(config, out, progress=not args.quiet, resume=args.resume)
-    print(f"run directory: {result.out}")
-    print(f"selected {result.selected} of the batch's state-action pairs for imitation")
+    print(f"run directory: {result.out} ({time.perf_counter() - tic:.0f} s)")
+    if config.algo in ("bcq", "progressive"):
+        print(f"trained on {result.selected} state-action pairs")
+    else:
+        print(f"selected {result.selected} of the batch's state-action pairs for imitation")
     last = result.metrics[-1]
     episodes = result.config.eval_episodes
     if last["return_mean"] == "":
@@ -200,6 +212,18 @@ def cmd_train(args) -> None:
         print(f"final evaluation after {last['update']} updates: return "
               f"{float(last['return_mean']):.1f} ± {float(last['return_std']):.1f} "
               f"over {episodes} episodes{norm}")
+        print(f"learning curve: bail plot {shlex.quote(str(result.out))}")
+
+
+def _command(argv: list[str]) -> str:
+    """The bail command line ``argv`` as one can type it again."""
+    return shlex.join(["bail", *argv])
+
+
+def cmd_plot(args) -> None:
+    from bail.experiments.report import plot_runs
+
+    print(f"wrote {plot_runs(args.runs, args.out)}")
 
 
 def cmd_select(args) -> None:
@@ -300,6 +324,10 @@ def cmd_collect(args) -> None:
     from bail.config import apply_overrides
 
     config = apply_overrides(CollectConfig(), given_config(args), where="command line")
+    again = _command([*(a for a in args.argv if a != "--resume"), "--resume"])
+    args.on_interrupt = lambda: (f"progress is saved in {checkpoint}; continue with: {again}" if checkpoint.exists()
+                                 else f"nothing was saved yet (the first checkpoint comes after "
+                                      f"{args.checkpoint_every} steps); start again with: {again}")
     batch = collect_to_file(config, out, progress=not args.quiet, checkpoint_every=args.checkpoint_every,
                             resume=args.resume,
                             command=" ".join(["bail", *(a for a in args.argv if a != "--resume")]))
@@ -315,6 +343,8 @@ def cmd_sweep(args) -> None:
         raise ConfigError("--address is the Ray cluster to run on: it needs --backend ray")
     sweep = read_sweep(args.config, args.out)
     out = Path(args.out) if args.out else Path("runs") / sweep.name
+    args.on_interrupt = lambda: (f"finished cells are saved in {out} (half-done ones resume from their checkpoints); "
+                                 f"continue with: {_command(args.argv)}")
     summary = run_sweep(sweep, out, backend=args.backend, workers=args.workers, address=args.address,
                         log=lambda line: print(line, flush=True))
     print(f"sweep {sweep.name}: ran {summary.ran} cells, {summary.skipped} were already finished; "
@@ -467,6 +497,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output directory (default: EXPERIMENT/report)")
     r.set_defaults(func=cmd_report)
 
+    pl = sub.add_parser("plot", help="learning curves of run directories (seeds of one setting as mean ± std)")
+    pl.add_argument("runs", nargs="+", metavar="RUN", help="bail train run directories")
+    pl.add_argument("--out", default="curves.png", help="PNG file (default: curves.png)")
+    pl.set_defaults(func=cmd_plot)
+
     i = sub.add_parser("info", help="describe a batch: transitions, episodes, returns, how it was collected")
     i.add_argument("dataset", help="batch file (.h5/.hdf5/.npz), minari:<id>, or 'shipped'")
     i.add_argument("--json", action="store_true", help="print the description as one JSON object")
@@ -499,7 +534,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bail: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("bail: interrupted", file=sys.stderr)
+        hint = getattr(args, "on_interrupt", None)
+        print(f"\nbail: interrupted{'; ' + hint() if hint else ''}", file=sys.stderr)
         return 130
     return 0
 

@@ -1,4 +1,4 @@
-"""Behaviour training and batch recording: `bail collect` (BAIL paper §5, DESIGN 4.8).
+"""Behaviour training and batch recording: `bail collect` (BAIL paper §5, docs/design.md §4.8).
 
 A behaviour agent (DDPG, SAC or TD3) trains online: ``start_steps`` uniformly random actions
 (default: the agent's own, 1 000 / 10 000 / 25 000), then its behaviour action ``agent.explore``
@@ -40,19 +40,20 @@ EVAL_SEED_OFFSET = 100  # evaluation envs use seed + 100 + i, as in Fujimoto et 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """A behaviour agent's training and recording (``bail collect``, paper §5, DESIGN 4.8).
+    """A behaviour agent's training and recording (``bail collect``, paper §5, docs/design.md §4.8).
 
     Attributes:
-        env_id: Gymnasium env id; DESIGN 3: Gymnasium MuJoCo v5 tasks
+        env_id: Gymnasium env id; docs/design.md §3: Gymnasium MuJoCo v5 tasks
         agent: behaviour agent, ddpg | sac | td3; paper §5: DDPG batches for Hopper / Walker2d / HalfCheetah
         noise: exploration noise σ; paper §5: exploration σ ∈ {0.5, 0.1}
         steps: environment steps; paper §5: 1 M environment steps
         seed: seed of every random choice of the collection
-        start_steps: uniformly random steps first; None: the agent's default (DDPG 1 000, DESIGN 4.8;
+        start_steps: uniformly random steps first; None: the agent's default (DDPG 1 000, docs/design.md §4.8;
             SAC 10 000; TD3 25 000)
-        eval_every: steps between evaluations of the deterministic policy; DESIGN 4.8: evaluate every 5 000 steps
-        eval_episodes: episodes per evaluation; DESIGN 4.8: 10 deterministic episodes
-        final_fraction: DESIGN 4.8: final-policy stats over the last 10 % of training
+        eval_every: steps between evaluations of the deterministic policy; docs/design.md §4.8:
+            evaluate every 5 000 steps
+        eval_episodes: episodes per evaluation; docs/design.md §4.8: 10 deterministic episodes
+        final_fraction: docs/design.md §4.8: final-policy stats over the last 10 % of training
     """
 
     env_id: str = "Hopper-v5"
@@ -79,7 +80,7 @@ class CollectConfig:
 
 def final_policy_stats(eval_steps: list[int], eval_returns: list[float], steps: int,
                        fraction: float = 0.1) -> tuple[float, float]:
-    """Mean and std (ddof 0) of the evaluation means at steps ≥ (1 − fraction)·steps (DESIGN 4.8).
+    """Mean and std (ddof 0) of the evaluation means at steps ≥ (1 − fraction)·steps (docs/design.md §4.8).
 
     Returns the last evaluation alone if none falls in that window.
     """
@@ -92,7 +93,7 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
             checkpoint: str | Path | None = None, checkpoint_every: int = 20_000,
             resume: bool = False) -> Batch:
     """Train a behaviour agent for ``config.steps`` environment steps and return its whole replay
-    buffer, in collection order, as a Batch (DESIGN 4.8).
+    buffer, in collection order, as a Batch (docs/design.md §4.8).
 
     ``terminals`` are the env's ``terminated`` flags and ``timeouts`` its ``truncated`` flags; if the
     run stops mid-episode its last transition is marked as a timeout, so every episode in the

@@ -1,4 +1,4 @@
-"""Upper envelope V(s) of the Monte-Carlo returns: eq. (3), Table 2 and appendix B.3 (DESIGN 4.3)."""
+"""Upper envelope V(s) of the Monte-Carlo returns: eq. (3), Table 2 and appendix B.3 (docs/design.md §4.3)."""
 
 from __future__ import annotations
 

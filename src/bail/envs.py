@@ -7,7 +7,7 @@ import numpy as np
 
 from bail.errors import EnvError
 
-# D4RL reference returns (random policy, expert) used for normalised scores, DESIGN 4.9.
+# D4RL reference returns (random policy, expert) used for normalised scores, docs/design.md §4.9.
 # They were measured on the v2 tasks; on v5 the normalised score is approximate.
 D4RL_REF_SCORES = {
     "Hopper": (-20.272305, 3234.3),

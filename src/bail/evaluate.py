@@ -1,11 +1,11 @@
-"""Policy roll-outs in Gymnasium MuJoCo with batched inference, and normalised scores (DESIGN 4.9).
+"""Policy roll-outs in Gymnasium MuJoCo with batched inference, and normalised scores (docs/design.md §4.9).
 
 All episodes run side by side: at every time step the policy is called ONCE on the stacked
 observations of the episodes still running, then each of those environments is stepped. That keeps
 the NumPy forward pass batched (one 400×300 pass for 10 rows costs about as much as for one) and
 needs no vector-env machinery: a plain list of environments, each reset with its own seed.
 
-NumPy's small-matrix products are fastest single-threaded (``OPENBLAS_NUM_THREADS=1``, DESIGN 3).
+NumPy's small-matrix products are fastest single-threaded (``OPENBLAS_NUM_THREADS=1``, docs/design.md §3).
 That variable only works if set before NumPy is imported, which the ``bail`` CLI does; inside a
 library call the roll-out limits the BLAS pool with ``threadpoolctl`` when it is installed (it is
 not a dependency) and otherwise leaves the process's setting alone.
@@ -69,7 +69,7 @@ class EvalResult:
 
 def evaluate(policy: Callable[[np.ndarray], np.ndarray], env_id: str, episodes: int = 10,
              seed: int = 0) -> EvalResult:
-    """Roll out a deterministic policy for ``episodes`` episodes; DESIGN 4.9.
+    """Roll out a deterministic policy for ``episodes`` episodes; docs/design.md §4.9.
 
     ``policy`` maps a batch of observations ``(k, obs_dim)`` to actions ``(k, act_dim)``, e.g. a
     :class:`bail.nets.Policy`. Episode ``i`` runs in its own environment reset with seed

@@ -1,4 +1,4 @@
-"""Behavioural cloning on the selected pairs (paper §4.3, Table 3; DESIGN 4.5).
+"""Behavioural cloning on the selected pairs (paper §4.3, Table 3; docs/design.md §4.5).
 
 Used by BAIL, plain BC and the naive selections. The selected data stay on the device and each
 stretch of updates between two evaluations is one jitted ``lax.scan``.

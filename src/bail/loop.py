@@ -1,4 +1,4 @@
-"""The training loop every offline algorithm shares (DESIGN 3).
+"""The training loop every offline algorithm shares (docs/design.md §3).
 
 An algorithm is a :class:`Program`: pure ``init`` and ``run`` functions over a state pytree, the
 device arrays it trains on, and an ``export`` to a NumPy policy. :func:`run_program` runs it as

@@ -1,4 +1,4 @@
-"""Monte-Carlo returns, paper eq. (1), with the §4.1 infinite-horizon augmentation (DESIGN 4.2)."""
+"""Monte-Carlo returns, paper eq. (1), with the §4.1 infinite-horizon augmentation (docs/design.md §4.2)."""
 
 from __future__ import annotations
 

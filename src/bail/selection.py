@@ -1,4 +1,4 @@
-"""Selection of the best actions: eq. (4), eq. (5) and the naive baselines of §5.1 (DESIGN 4.4)."""
+"""Selection of the best actions: eq. (4), eq. (5) and the naive baselines of §5.1 (docs/design.md §4.4)."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def select(method: str, returns=None, values=None, fraction: float = 0.25, rewar
 
 
 # Weighted imitation (paper §6, third avenue: "assign weights to the state-action pairs when
-# training with imitation learning"), DESIGN 4.4.
+# training with imitation learning"), docs/design.md §4.4.
 BETA_BRACKET = (1e-12, 1e12)  # the range searched for β; its ends stand for the limits β → 0 and β → ∞
 
 

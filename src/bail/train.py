@@ -1,6 +1,6 @@
 """One training run: dataset → selection → behavioural cloning → evaluations → run directory.
 
-A run directory (DESIGN 5) holds ``config.json`` (written as soon as the dataset has loaded,
+A run directory (docs/design.md §5) holds ``config.json`` (written as soon as the dataset has loaded,
 enough to reproduce the run with the dataset), ``metrics.csv`` (one row per evaluation;
 deterministic for a given seed), ``timings.csv`` (wall-clock seconds spent on the run up to each
 evaluation, kept apart so metrics stay reproducible), ``state.safetensors`` (the training state
@@ -273,7 +273,9 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
             res = evaluate(policy, env_id, episodes=config.eval_episodes, seed=10_000 * (config.seed + 1))
             row.update(return_mean=_fmt(res.mean), return_std=_fmt(res.std),
                        normalized_mean=_fmt(res.normalized_mean), normalized_std=_fmt(res.normalized_std))
-            bar.set_postfix(ret=f"{res.mean:.0f}")
+            bar.set_postfix(ret=f"{res.mean:.0f}", **{k: f"{v:.3g}" for k, v in losses.items()})
+        else:
+            bar.set_postfix({k: f"{v:.3g}" for k, v in losses.items()})
         metrics.append({k: row.get(k, "") for k in metric_fields})
         timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - clock_zero:.2f}"})
         write_text(out / "metrics.csv", _csv(metrics, metric_fields))

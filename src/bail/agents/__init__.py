@@ -1,4 +1,4 @@
-"""Behaviour agents that generate batches (DESIGN 4.8): DDPG, SAC and TD3.
+"""Behaviour agents that generate batches (docs/design.md §4.8): DDPG, SAC and TD3.
 
 Every agent owns its replay buffer and offers the same small interface, which is all that
 :func:`bail.collect.collect` uses; the shared plumbing is :class:`bail.agents.ddpg.OffPolicyAgent`.

@@ -1,8 +1,8 @@
-"""DDPG behaviour agent (Lillicrap et al. 2016, as used for the BAIL paper's batches, DESIGN 4.8).
+"""DDPG behaviour agent (Lillicrap et al. 2016, as used for the BAIL paper's batches, docs/design.md §4.8).
 
 Single-file in the style of cleanrl / CORL: config, networks, device replay buffer, jitted update.
 
-Performance layout (DESIGN 3):
+Performance layout (docs/design.md §3):
 - the replay buffer lives on the device, preallocated; an episode is written with one jitted,
   donated ``dynamic_update_slice`` (no copy of the whole buffer per episode);
 - after each episode, ``update(n)`` runs all n updates in ONE jitted call, a ``lax.fori_loop`` with
@@ -31,7 +31,7 @@ from bail.nets import Params, Policy, init_mlp, mlp, to_numpy
 
 @dataclass(frozen=True)
 class DDPGConfig:
-    """DDPG hyper-parameters; defaults are the BAIL paper's DDPG batches (DESIGN 4.8)."""
+    """DDPG hyper-parameters; defaults are the BAIL paper's DDPG batches (docs/design.md §4.8)."""
 
     actor_hidden: tuple[int, int] = (400, 300)  # Lillicrap et al. 2016 §7, BAIL §5
     critic_hidden: tuple[int, int] = (400, 300)  # action joins at the 2nd layer, Lillicrap §7
@@ -39,8 +39,8 @@ class DDPGConfig:
     critic_lr: float = 1e-3  # Lillicrap §7
     critic_weight_decay: float = 1e-2  # Lillicrap §7: L2 1e-2 on Q, PyTorch Adam coupled decay
     gamma: float = 0.99  # Lillicrap §7
-    tau: float = 0.005  # DESIGN 4.8 (Fujimoto et al.'s DDPG code; the paper used 0.001)
-    batch_size: int = 100  # DESIGN 4.8 (Fujimoto et al.'s DDPG code; the paper used 64)
+    tau: float = 0.005  # docs/design.md §4.8 (Fujimoto et al.'s DDPG code; the paper used 0.001)
+    batch_size: int = 100  # docs/design.md §4.8 (Fujimoto et al.'s DDPG code; the paper used 64)
     out_init: float = 3e-3  # Lillicrap §7: final layers uniform(±3e-3)
 
 
@@ -191,7 +191,7 @@ def host_copy(params: Params) -> list[dict[str, np.ndarray]]:
 
 def gaussian_explore(action: np.ndarray, rng: np.random.Generator, noise: float, low: np.ndarray,
                      high: np.ndarray) -> np.ndarray:
-    """``action + N(0, noise²)`` per dimension, clipped to the bounds, as float32 (DESIGN 4.8).
+    """``action + N(0, noise²)`` per dimension, clipped to the bounds, as float32 (docs/design.md §4.8).
 
     σ is in action units (not scaled by the half-range). No random number is drawn when ``noise``
     is 0, so the generator's stream is the same as for a noiseless run.
@@ -287,11 +287,11 @@ class OffPolicyAgent(ABC):
 class DDPG(OffPolicyAgent):
     """A DDPG agent with its device replay buffer (the :class:`OffPolicyAgent` interface).
 
-    Behaviour actions are ``act(obs)`` plus the collector's Gaussian noise σ (DESIGN 4.8).
+    Behaviour actions are ``act(obs)`` plus the collector's Gaussian noise σ (docs/design.md §4.8).
     """
 
     name = "ddpg"
-    start_steps = 1000  # DESIGN 4.8: 1 000 uniformly random steps first
+    start_steps = 1000  # docs/design.md §4.8: 1 000 uniformly random steps first
     loss_names = ("critic_loss", "actor_loss")
 
     def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,

@@ -1,5 +1,5 @@
 """SAC behaviour agent with automatic temperature (Haarnoja et al. 2018, "Soft Actor-Critic
-Algorithms and Applications"; the BAIL paper's Ant batches, DESIGN 4.8).
+Algorithms and Applications"; the BAIL paper's Ant batches, docs/design.md §4.8).
 
 Single-file in the style of cleanrl / CORL: config, squashed-Gaussian actor, jitted update. The
 device replay buffer and checkpoint plumbing are DDPG's (:mod:`bail.agents.ddpg`), the twin
@@ -33,7 +33,7 @@ from bail.nets import Params, init_mlp, mlp, mlp_numpy
 
 @dataclass(frozen=True)
 class SACConfig:
-    """SAC hyper-parameters; defaults are Haarnoja et al. 2018b, Appendix D Table 1 (DESIGN 4.8)."""
+    """SAC hyper-parameters; defaults are Haarnoja et al. 2018b, Appendix D Table 1 (docs/design.md §4.8)."""
 
     actor_hidden: tuple[int, ...] = (256, 256)  # Table 1: 2 hidden layers of 256, ReLU
     critic_hidden: tuple[int, ...] = (256, 256)  # Table 1
@@ -163,7 +163,7 @@ class SAC(OffPolicyAgent):
     """
 
     name = "sac"
-    start_steps = 10_000  # DESIGN 4.8: the BAIL paper's SAC batches begin with 10 000 random steps
+    start_steps = 10_000  # docs/design.md §4.8: the BAIL paper's SAC batches begin with 10 000 random steps
     loss_names = ("critic_loss", "actor_loss", "alpha_loss", "alpha")
 
     def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,

@@ -1,4 +1,4 @@
-"""TD3 behaviour agent (Fujimoto et al. 2018, after the authors' reference code ``TD3.py``; DESIGN 4.8).
+"""TD3 behaviour agent (Fujimoto et al. 2018, after the authors' reference code ``TD3.py``; docs/design.md §4.8).
 
 Single-file in the style of cleanrl / CORL: config, twin critics, jitted update. The device replay
 buffer, the NumPy acting path and the checkpoint plumbing are DDPG's (:mod:`bail.agents.ddpg`):

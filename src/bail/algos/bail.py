@@ -24,7 +24,7 @@ from bail.selection import (
     select,
 )
 
-# Command-line algorithm name → selection rule (DESIGN 4.4).
+# Command-line algorithm name → selection rule (docs/design.md §4.4).
 SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "highest", "recent": "recent",
                 "bail-weighted": "weighted"}
 

@@ -1,4 +1,4 @@
-"""BCQ: batch-constrained deep Q-learning (Fujimoto, Meger, Precup 2019, Algorithm 1; DESIGN 4.7).
+"""BCQ: batch-constrained deep Q-learning (Fujimoto, Meger, Precup 2019, Algorithm 1; docs/design.md §4.7).
 
 The BAIL paper's main baseline, following the authors' continuous-control code
 (sfujim/BCQ, ``continuous_BCQ/BCQ.py``): a conditional VAE G_ω models the batch's actions, a
@@ -6,7 +6,7 @@ perturbation model ξ_φ moves its samples by at most Φ·max_action, and twin c
 clipped double-Q target value them. For asymmetric bounds max_action is the half-range and
 actions are clipped to [low, high].
 
-Performance layout (DESIGN 3):
+Performance layout (docs/design.md §3):
 - each stretch of iterations is one jitted ``lax.scan`` over the batch, which stays on the device;
 - the twin critics are one network with stacked parameters evaluated under ``vmap``: one batched
   matmul per layer for both critics;
@@ -46,27 +46,28 @@ from bail.nets import (
 
 @dataclass(frozen=True)
 class BCQConfig:
-    """BCQ hyper-parameters (``[bcq]``); the defaults are the authors' code (sfujim/BCQ, continuous_BCQ) and DESIGN 4.7.
+    """BCQ hyper-parameters (``[bcq]``); the defaults are the authors' code (sfujim/BCQ,
+    continuous_BCQ) and docs/design.md §4.7.
 
     Attributes:
-        vae_hidden: hidden layer sizes of the VAE's encoder and decoder, authors' code; DESIGN 4.7
+        vae_hidden: hidden layer sizes of the VAE's encoder and decoder, authors' code; docs/design.md §4.7
         latent_dim: VAE latent size; None: 2·|A|, authors' code
         log_std_min: log σ clamp "for numerical stability", authors' code
         log_std_max: upper log σ clamp, authors' code
         latent_clip: sampled z ~ N(0, 1) clipped to ±0.5, authors' code (VAE.decode)
-        kl_weight: VAE loss = reconstruction + 0.5·KL, authors' code; DESIGN 4.7
-        actor_hidden: hidden layer sizes of the perturbation model, authors' code; DESIGN 4.7
-        critic_hidden: hidden layer sizes of each twin critic, authors' code; DESIGN 4.7
-        phi: Φ, perturbation range in units of max_action, authors' code; DESIGN 4.7
-        lmbda: λ of the soft clipped double-Q target, authors' code; DESIGN 4.7
-        target_candidates: n per next state in the target, authors' code; DESIGN 4.7
-        select_candidates: n per state at selection, DESIGN 4.7 (the authors' code later: 100)
-        gamma: discount γ, authors' code; DESIGN 4.7
-        tau: τ of the soft target updates, authors' code; DESIGN 4.7
-        batch_size: minibatch size, authors' code; DESIGN 4.7
-        vae_lr: VAE learning rate, Adam default, authors' code; DESIGN 4.7
-        actor_lr: perturbation model learning rate, authors' code; DESIGN 4.7
-        critic_lr: critics' learning rate, authors' code; DESIGN 4.7
+        kl_weight: VAE loss = reconstruction + 0.5·KL, authors' code; docs/design.md §4.7
+        actor_hidden: hidden layer sizes of the perturbation model, authors' code; docs/design.md §4.7
+        critic_hidden: hidden layer sizes of each twin critic, authors' code; docs/design.md §4.7
+        phi: Φ, perturbation range in units of max_action, authors' code; docs/design.md §4.7
+        lmbda: λ of the soft clipped double-Q target, authors' code; docs/design.md §4.7
+        target_candidates: n per next state in the target, authors' code; docs/design.md §4.7
+        select_candidates: n per state at selection, docs/design.md §4.7 (the authors' code later: 100)
+        gamma: discount γ, authors' code; docs/design.md §4.7
+        tau: τ of the soft target updates, authors' code; docs/design.md §4.7
+        batch_size: minibatch size, authors' code; docs/design.md §4.7
+        vae_lr: VAE learning rate, Adam default, authors' code; docs/design.md §4.7
+        actor_lr: perturbation model learning rate, authors' code; docs/design.md §4.7
+        critic_lr: critics' learning rate, authors' code; docs/design.md §4.7
     """
 
     vae_hidden: tuple[int, ...] = (750, 750)

@@ -1,4 +1,4 @@
-"""Progressive BAIL (DESIGN 4.6, the BAIL authors' later code): envelope and policy trained together.
+"""Progressive BAIL (docs/design.md §4.6, the BAIL authors' later code): envelope and policy trained together.
 
 Each iteration draws one minibatch of b pairs (uniformly, with replacement) and
 
@@ -68,7 +68,7 @@ class ProgressiveState(NamedTuple):
 
 
 def kept_fraction(update: jax.Array, fraction: float, config: ProgressiveConfig) -> jax.Array:
-    """p_t of DESIGN 4.6 for iteration ``update`` (0-based) and p = ``fraction``, as float32.
+    """p_t of docs/design.md §4.6 for iteration ``update`` (0-based) and p = ``fraction``, as float32.
 
     The constant p when ``anneal_updates`` is 0, else ``1 − (1 − p)·min(t, A)/A`` with
     A = ``anneal_updates``: 1 at t = 0, p from t = A on.
@@ -105,7 +105,7 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
                         config: ProgressiveConfig = ProgressiveConfig(),
                         envelope: EnvelopeConfig = EnvelopeConfig(),  # noqa: B008 (frozen)
                         bc: BCConfig = BCConfig()) -> Program:  # noqa: B008 (frozen)
-    """Progressive BAIL (DESIGN 4.6) as a :class:`bail.loop.Program`.
+    """Progressive BAIL (docs/design.md §4.6) as a :class:`bail.loop.Program`.
 
     ``returns`` are the G of eq. (1) (``bail.algos.bail.batch_returns``); ``fraction`` is p
     (paper §4.2; the authors' progressive code: last_pct = 0.25). ``run`` is n iterations

@@ -1,4 +1,4 @@
-"""The data layer (DESIGN 4.1, 5): the Batch, its validation, and HDF5 / npz / Minari I/O."""
+"""The data layer (docs/design.md §4.1, 5): the Batch, its validation, and HDF5 / npz / Minari I/O."""
 
 from bail.data.batch import Batch
 from bail.data.io import load_batch, save_batch

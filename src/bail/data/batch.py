@@ -1,4 +1,4 @@
-"""The Batch: a fixed set of transitions in collection order (DESIGN 4.1)."""
+"""The Batch: a fixed set of transitions in collection order (docs/design.md §4.1)."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ class Batch:
         return self.attrs.get("env_id")
 
     def episode_ends(self) -> np.ndarray:
-        """Boolean mask of the last index of every episode (DESIGN 4.1).
+        """Boolean mask of the last index of every episode (docs/design.md §4.1).
 
         An index ends its episode if it is terminal, a timeout, the last index, or the next
         transition does not start where this one ended (boundaries inferred when flags are missing).

@@ -1,4 +1,4 @@
-"""Batch files (DESIGN 5): HDF5 with D4RL keys, npz, and local Minari datasets by id.
+"""Batch files (docs/design.md §5): HDF5 with D4RL keys, npz, and local Minari datasets by id.
 
 No pickle anywhere: npz files are read with ``allow_pickle=False`` and metadata travels as
 HDF5 attributes or JSON. Writes are atomic (temporary file in the same directory, fsync,

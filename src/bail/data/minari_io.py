@@ -1,4 +1,4 @@
-"""Local Minari datasets (DESIGN 5): read by id into flat arrays, write a Batch as episodes.
+"""Local Minari datasets (docs/design.md §5): read by id into flat arrays, write a Batch as episodes.
 
 Only local storage is used (``MINARI_DATASETS_PATH``, else ``~/.minari/datasets``); nothing is
 ever downloaded. ``minari`` and ``gymnasium`` are imported lazily, on first use.

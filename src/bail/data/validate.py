@@ -1,4 +1,4 @@
-"""Batch validation (DESIGN 4.1): every batch that enters the library passes through here.
+"""Batch validation (docs/design.md §4.1): every batch that enters the library passes through here.
 
 Each rejection is a ``DatasetError`` whose one-line message names the source, the key and
 the problem, e.g. ``batch.h5: 'rewards' contains NaN or inf (first at row 17)``.

@@ -1,4 +1,4 @@
-"""Sweep specification (DESIGN 8): a TOML file → batch cells and training cells.
+"""Sweep specification (docs/design.md §8): a TOML file → batch cells and training cells.
 
 A sweep is a grid of batches (collected with a behaviour agent, or existing files) × algorithm
 variants × training seeds. Its directory holds

@@ -1,4 +1,4 @@
-"""Running a sweep (DESIGN 8): in this process, in N local worker processes, or as Ray tasks.
+"""Running a sweep (docs/design.md §8): in this process, in N local worker processes, or as Ray tasks.
 
 Cells that are already finished are skipped, so running a sweep again resumes it; a training cell
 starts as soon as the batch it needs exists, and a cell an interruption left half done resumes

@@ -1,5 +1,5 @@
 """What one worker does with one cell. Imports nothing heavy at module level, so a worker process
-can pin itself to a core before JAX is imported (DESIGN 3: the XLA thread flags do not pin)."""
+can pin itself to a core before JAX is imported (docs/design.md §3: the XLA thread flags do not pin)."""
 
 from __future__ import annotations
 
