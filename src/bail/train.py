@@ -62,6 +62,7 @@ from bail.selection import effective_fraction
 
 SHIPPED_BATCH = "hopper_ddpg_sigma0.5.h5"
 ALGOS = (*SELECTION_OF, "bcq", "progressive")
+IN_MEMORY = "<in-memory Batch>"  # the dataset a run records when it trained on a Batch it was given
 EVAL_FIELDS = ("update", "return_mean", "return_std", "normalized_mean", "normalized_std")
 
 
@@ -174,17 +175,24 @@ def load_policy(path: str | Path) -> Policy | BCQPolicy:
     return BCQPolicy.load(path) if meta.get("policy") == "bcq" else Policy.load(path)
 
 
-def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = False
-                  ) -> tuple[Batch, str | None, np.ndarray, np.ndarray]:
-    """Load and validate a batch against its environment.
+def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = False,
+                  batch: Batch | None = None) -> tuple[Batch, str | None, np.ndarray, np.ndarray]:
+    """Load (or, given ``batch``, take) a batch and validate it against its environment.
 
     Returns (batch, env id or None, action low, action high). Without an env the action bounds
     are the data's own per-dimension range.
     """
-    source = dataset or str(shipped_batch_path())
-    batch = load_batch(source)
+    if batch is None:
+        source = dataset or str(shipped_batch_path())
+        batch = load_batch(source)  # validated as it loads
+    else:
+        if not isinstance(batch, Batch):
+            raise ConfigError(f"expected a bail.data.Batch, got {type(batch).__name__}")
+        source = IN_MEMORY
     env_id = env_id or batch.env_id
     if env_id is None:
+        if source == IN_MEMORY:
+            batch = validate_batch(batch, source=source)
         return batch, None, batch.actions.min(0), batch.actions.max(0)
     obs_dim, low, high = env_spaces(env_id)
     batch = validate_batch(batch, source=source, obs_dim=obs_dim, act_low=low, act_high=high,
@@ -192,8 +200,14 @@ def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = 
     return batch, env_id, low, high
 
 
-def train(config: TrainConfig | None, out: str | Path, progress: bool = True, resume: bool = False) -> RunResult:
-    """Run ``config.algo`` on the dataset and write the run directory ``out``.
+def train(config: TrainConfig | None, out: str | Path, progress: bool = True, resume: bool = False,
+          batch: Batch | None = None) -> RunResult:
+    """Run ``config.algo`` on the dataset and write the run directory ``out``; returns the
+    RunResult (metrics rows, number of pairs learned from, the trained policy).
+
+    ``batch`` trains on a Batch in memory instead of ``config.dataset`` (which must then be None);
+    the run directory records it as an in-memory batch, and resuming such a run needs the same
+    batch passed again (its digests are checked).
 
     Evaluates every ``eval_every`` updates when an environment is known; otherwise the run
     trains and saves the policy and reports that evaluation was skipped. With ``resume`` the
@@ -207,18 +221,24 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     if resume:
         stored = read_config(out)
         config = stored if config is None else _resumed_config(stored, config, out)
+        if batch is None and _recorded_dataset(out) == IN_MEMORY:
+            raise ConfigError(f"{out}: this run trained on a batch in memory: pass the same batch again to resume it")
     elif (out / "config.json").exists():
         raise ConfigError(f"{out}: run directory already holds a run; choose another --out or pass --resume")
+    if batch is not None and config.dataset is not None:
+        raise ConfigError("give either a batch in memory or config.dataset, not both")
     if config.algo not in ALGOS:
         raise ConfigError(f"unknown algorithm {config.algo!r}; choose from {', '.join(ALGOS)}")
     if config.updates < 1 or config.eval_every < 1 or config.eval_episodes < 1:
         raise ConfigError("--updates, --eval-every and --episodes must be positive")
     start = time.perf_counter()
-    batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
+    source_is_memory = batch is not None
+    batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions, batch)
     if not resume:  # the dataset has loaded: from here on a stopped run can be resumed
         created = not out.exists()
         write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,
-                                         "resolved_dataset": config.dataset or str(shipped_batch_path()),
+                                         "resolved_dataset": IN_MEMORY if source_is_memory
+                                         else config.dataset or str(shipped_batch_path()),
                                          "bail_version": bail.__version__})
     title = f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)"
     try:
@@ -268,7 +288,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
                desc=f"{config.algo} updates", disable=not progress)
 
     def on_eval(update: int, policy, losses: dict[str, float], snapshot: TrainState) -> None:
-        row = {"update": update, "selected": selected, **{k: repr(v) for k, v in losses.items()}}
+        row = {"update": str(update), "selected": str(selected), **{k: repr(v) for k, v in losses.items()}}
         if env_id is not None:
             res = evaluate(policy, env_id, episodes=config.eval_episodes, seed=10_000 * (config.seed + 1))
             row.update(return_mean=_fmt(res.mean), return_std=_fmt(res.std),
@@ -288,6 +308,14 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, metrics, selected, policy)
+
+
+def _recorded_dataset(out: Path) -> str | None:
+    """The ``resolved_dataset`` a run directory's config.json records (None if absent)."""
+    try:
+        return json.loads((out / "config.json").read_text()).get("resolved_dataset")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _resumed_config(stored: TrainConfig, config: TrainConfig, out: Path) -> TrainConfig:
