@@ -1,5 +1,6 @@
 """The bail command end to end on tiny data, and its answer to bad input."""
 
+import csv
 import hashlib
 import json
 import subprocess
@@ -243,3 +244,32 @@ def test_train_summary_and_plot(tiny_h5, tmp_path, capsys):
     out = run_ok(["plot", str(run), "--out", str(tmp_path / "c.png")], capsys)
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
     run_user_error(["plot", str(tmp_path), "--out", str(tmp_path / "d.png")], capsys)
+
+
+def read_tensorboard_scalars(logdir):
+    """(tag, step, value) of every scalar in the TFRecord event files under ``logdir``."""
+    from tensorboardX.proto import event_pb2
+    out = []
+    for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        i = 0
+        while i < len(data):
+            n = int.from_bytes(data[i:i + 8], "little")
+            event = event_pb2.Event.FromString(data[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            out += [(v.tag, event.step, v.simple_value) for v in event.summary.value]
+    return out
+
+
+def test_tensorboard_logs_what_metrics_csv_holds(tiny_h5, tmp_path, capsys):
+    run, logdir = tmp_path / "run", tmp_path / "tb"
+    run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--out", str(run), "--tensorboard", str(logdir), *FAST],
+           capsys)
+    scalars = read_tensorboard_scalars(logdir)
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    expected = sorted((k, int(r["update"]), float(v)) for r in rows for k, v in r.items() if k != "update" and v != "")
+    got = sorted(scalars)
+    assert [(t, s) for t, s, _ in got] == [(t, s) for t, s, _ in expected]
+    np.testing.assert_allclose([v for *_, v in got], [v for *_, v in expected], rtol=1e-6)  # stored as float32
+    assert {"return_mean", "bc_loss", "selected"} <= {tag for tag, _, _ in scalars}

@@ -14,7 +14,7 @@ from bail.train import RunResult, TrainConfig, train
 
 def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | Path | None = None,
         env: str | None = None, seed: int = 0, progress: bool = False, resume: bool = False,
-        **settings: Any) -> RunResult:
+        tensorboard: str | Path | None = None, **settings: Any) -> RunResult:
     """Train ``algo`` on ``data`` and return the :class:`bail.train.RunResult`, whose ``policy``
     maps a batch of observations (k, obs_dim) to actions and whose ``metrics`` are the
     evaluations (empty returns when no env is known).
@@ -25,7 +25,8 @@ def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | P
     the keys of a run's ``config.json`` — ``updates=20_000``, ``eval_every=2_000``,
     ``bc={"batch_size": 256}``, ``selection={"fraction": 0.1, "envelope": {"K": 1000}}`` — checked
     as ``bail train --config`` checks them. The run directory ``out`` (default: a new temporary
-    directory, named in ``result.out``) holds what ``bail train`` writes; ``resume`` continues it.
+    directory, named in ``result.out``) holds what ``bail train`` writes; ``resume`` continues it;
+    ``tensorboard`` also logs the evaluations to that TensorBoard directory.
     """
     if isinstance(data, Batch):
         batch, dataset = data, None
@@ -39,4 +40,4 @@ def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | P
         if resume:
             raise ConfigError("resume=True needs out, the run directory to continue")
         out = tempfile.mkdtemp(prefix=f"bail-{algo}-")
-    return train(config, out, progress=progress, resume=resume, batch=batch)
+    return train(config, out, progress=progress, resume=resume, batch=batch, tensorboard=tensorboard)

@@ -197,7 +197,7 @@ def cmd_train(args) -> None:
         return f"nothing was saved yet; start again with: {_command(args.argv)}"
     args.on_interrupt = where_to_continue
     tic = time.perf_counter()
-    result = train(config, out, progress=not args.quiet, resume=args.resume)
+    result = train(config, out, progress=not args.quiet, resume=args.resume, tensorboard=args.tensorboard)
     print(f"run directory: {result.out} ({time.perf_counter() - tic:.0f} s)")
     if config.algo in ("bcq", "progressive"):
         print(f"trained on {result.selected} state-action pairs")
@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the interrupted run in --out with the settings of its config.json; "
                         "a larger --updates extends a finished run, any other changed setting is refused")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
+    t.add_argument("--tensorboard", metavar="DIR", help="also log every evaluation (returns, normalised "
+                   "scores, losses, pairs) as TensorBoard scalars in DIR; needs bail[tensorboard] (default: none)")
     add_config_options(
         t, TrainConfig, short=TRAIN_SHORT,
         types={"updates": _positive, "eval_every": _positive, "eval_episodes": _positive, **SELECTION_TYPES},

@@ -54,6 +54,7 @@ from bail.errors import BailError, CheckpointError, ConfigError, WriteError
 from bail.evaluate import evaluate
 from bail.files import write_json, write_text
 from bail.imitation import BCConfig, bc_program
+from bail.loggers import TensorBoardLogger
 from bail.loop import Program, TrainState, run_program
 from bail.memory import aligned_rows, release_freed_memory
 from bail.nets import Policy, load_tensors, save_tensors
@@ -201,13 +202,14 @@ def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = 
 
 
 def train(config: TrainConfig | None, out: str | Path, progress: bool = True, resume: bool = False,
-          batch: Batch | None = None) -> RunResult:
+          batch: Batch | None = None, tensorboard: str | Path | None = None) -> RunResult:
     """Run ``config.algo`` on the dataset and write the run directory ``out``; returns the
     RunResult (metrics rows, number of pairs learned from, the trained policy).
 
     ``batch`` trains on a Batch in memory instead of ``config.dataset`` (which must then be None);
     the run directory records it as an in-memory batch, and resuming such a run needs the same
-    batch passed again (its digests are checked).
+    batch passed again (its digests are checked). ``tensorboard`` also logs every evaluation to
+    that TensorBoard directory (:class:`bail.loggers.TensorBoardLogger`).
 
     Evaluates every ``eval_every`` updates when an environment is known; otherwise the run
     trains and saves the policy and reports that evaluation was skipped. With ``resume`` the
@@ -284,6 +286,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         _extend_run(out, config)
     # wall_time_s continues from the saved seconds: time lost to an interruption is not counted.
     clock_zero = time.perf_counter() - spent
+    logger = None if tensorboard is None else TensorBoardLogger(tensorboard)
     bar = tqdm(total=config.updates, initial=state.update if state else 0,
                desc=f"{config.algo} updates", disable=not progress)
 
@@ -297,14 +300,20 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         else:
             bar.set_postfix({k: f"{v:.3g}" for k, v in losses.items()})
         metrics.append({k: row.get(k, "") for k in metric_fields})
+        if logger is not None:
+            logger.log(metrics[-1], update)
         timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - clock_zero:.2f}"})
         write_text(out / "metrics.csv", _csv(metrics, metric_fields))
         write_text(out / "timings.csv", _csv(timings, ("update", "wall_time_s")))
         save_tensors(out / "state.safetensors", snapshot.tensors(), {"data_sha256": digest})
         bar.update(update - bar.n)
 
-    policy = run_program(program, config.updates, config.eval_every, config.seed, on_eval, state)
-    bar.close()
+    try:
+        policy = run_program(program, config.updates, config.eval_every, config.seed, on_eval, state)
+    finally:
+        bar.close()
+        if logger is not None:
+            logger.close()
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, metrics, selected, policy)
