@@ -1,0 +1,51 @@
+"""Copy the small files of a sweep's finished cells into a results directory for git.
+
+    python experiments/export_results.py ~/bail-study docs/results/paper_cpu
+
+Copies ``sweep.json``, ``sweep.log``, ``batches/*.json`` and, for every finished training cell
+(``policy.safetensors`` present), ``config.json``, ``metrics.csv``, ``timings.csv``,
+``envelope.json`` and the ``envelope.png`` of each batch's first BAIL seed — never batches or
+checkpoints — then runs ``bail report`` on the copy, so that its report is made from exactly
+the committed files.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+from bail.experiments.report import report
+
+SMALL = ("config.json", "metrics.csv", "timings.csv", "envelope.json")
+
+
+def export(sweep: Path, dest: Path) -> int:
+    """Copy the small files; returns the number of finished cells copied."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("sweep.json", "sweep.log"):
+        if (sweep / name).is_file():
+            shutil.copyfile(sweep / name, dest / name)
+    (dest / "batches").mkdir(exist_ok=True)
+    for info in sorted(sweep.glob("batches/*.json")):
+        shutil.copyfile(info, dest / "batches" / info.name)
+    cells = 0
+    for done in sorted(sweep.glob("runs/*/*/s*/policy.safetensors")):
+        run = done.parent
+        target = dest / run.relative_to(sweep)
+        target.mkdir(parents=True, exist_ok=True)
+        for name in SMALL:
+            if (run / name).is_file():
+                shutil.copyfile(run / name, target / name)
+        first_bail = run.parent.name == "bail" and run.name == min(p.name for p in run.parent.glob("s*"))
+        if first_bail and (run / "envelope.png").is_file():
+            shutil.copyfile(run / "envelope.png", target / "envelope.png")
+        cells += 1
+    return cells
+
+
+if __name__ == "__main__":
+    source, target = Path(sys.argv[1]).expanduser(), Path(sys.argv[2])
+    n = export(source, target)
+    written = report(target) if n else []
+    print(f"copied {n} finished cells to {target}; report: {len(written)} files")
