@@ -43,12 +43,8 @@ def closeness(g: float, v: float) -> float:
 
 
 @pytest.fixture
-def fast_envelope(monkeypatch):
-    """A small, short envelope fit as the default where the CLI builds its EnvelopeConfig, so
-    that end-to-end tests on tiny data stay fast (the default budget is 40 000 updates)."""
-    from functools import partial
-
-    import bail.envelope
-    monkeypatch.setattr(bail.envelope, "EnvelopeConfig",
-                        partial(bail.envelope.EnvelopeConfig, hidden=(32, 32), max_updates=60,
-                                patience_updates=40, val_every=20))
+def fast_envelope():
+    """Command-line options for a small, short envelope fit, so that end-to-end tests on tiny
+    data stay fast (the default budget is 40 000 updates, at least 4 000 before it can stop)."""
+    return ["--selection.envelope.hidden", "32", "32", "--selection.envelope.max-updates", "60",
+            "--selection.envelope.patience-updates", "40", "--selection.envelope.val-every", "20"]

@@ -19,7 +19,7 @@ def read_h5(path):
 
 def test_select_then_bc_is_bail(tiny_h5, tmp_path, capsys, fast_envelope):
     sel = tmp_path / "sel.h5"
-    out = run_ok(["select", "--dataset", str(tiny_h5), "--seed", "3", "--out", str(sel), "--quiet"], capsys)
+    out = run_ok(["select", *fast_envelope, "--dataset", str(tiny_h5), "--seed", "3", "--out", str(sel), "--quiet"], capsys)
     assert "selected 750 of the batch's 3000" in out
     arrays, attrs = read_h5(sel)
     assert set(arrays) == {*KEYS, "returns", "values", "index"}
@@ -35,7 +35,8 @@ def test_select_then_bc_is_bail(tiny_h5, tmp_path, capsys, fast_envelope):
     from bail.algos.bail import SelectionConfig, batch_returns
     from bail.envelope import fit_envelope
     G = batch_returns(src, SelectionConfig())
-    env = fit_envelope(src.observations, G, seed=3)
+    env = fit_envelope(src.observations, G, seed=3, hidden=(32, 32), max_updates=60, patience_updates=40,
+                       val_every=20)  # as fast_envelope's options
     Vc = np.minimum(env.fitted_values, env.clip)
     score = [closeness(g, v) for g, v in zip(G, Vc)]
     assert idx.tolist() == sorted(sorted(range(len(G)), key=lambda i: -score[i])[:750])
@@ -43,8 +44,8 @@ def test_select_then_bc_is_bail(tiny_h5, tmp_path, capsys, fast_envelope):
     np.testing.assert_array_equal(arrays["returns"], G[idx])
     assert settings["clip"] == env.clip
     # BC on the file gives BAIL's policy on the source, bit for bit
-    run_ok(["train", "--dataset", str(sel), "--algo", "bc", "--seed", "3", "--out", str(tmp_path / "bc"), *FAST], capsys)
-    run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bail", "--seed", "3", "--out", str(tmp_path / "bail"),
+    run_ok(["train", *fast_envelope, "--dataset", str(sel), "--algo", "bc", "--seed", "3", "--out", str(tmp_path / "bc"), *FAST], capsys)
+    run_ok(["train", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail", "--seed", "3", "--out", str(tmp_path / "bail"),
             *FAST], capsys)
     a, b = load_file(tmp_path / "bc" / "policy.safetensors"), load_file(tmp_path / "bail" / "policy.safetensors")
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
@@ -67,7 +68,7 @@ def test_select_naive_rules(tiny_h5, tmp_path, capsys, algo, expected):
 
 def test_select_weighted_and_minari(tiny_h5, tmp_path, capsys, monkeypatch, fast_envelope):
     sel = tmp_path / "w.h5"
-    run_ok(["select", "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--weight-fraction", "0.3",
+    run_ok(["select", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--weight-fraction", "0.3",
             "--out", str(sel), "--quiet"], capsys)
     arrays, attrs = read_h5(sel)
     w = arrays["weights"]
@@ -77,7 +78,7 @@ def test_select_weighted_and_minari(tiny_h5, tmp_path, capsys, monkeypatch, fast
     # Kish's effective size of the stored weights, by hand, as a fraction of the source batch
     assert w.sum() ** 2 / (w ** 2).sum() / 3000 == pytest.approx(0.3, rel=1e-6)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    run_ok(["select", "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--weight-fraction", "0.3",
+    run_ok(["select", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--weight-fraction", "0.3",
             "--minari", "test/sel-v0", "--quiet"], capsys)
     from bail.data import load_batch
     back = load_batch("minari:test/sel-v0")
@@ -87,19 +88,19 @@ def test_select_weighted_and_minari(tiny_h5, tmp_path, capsys, monkeypatch, fast
     infos = [ep.infos for ep in minari.load_dataset("test/sel-v0").iterate_episodes()]
     np.testing.assert_array_equal(np.concatenate([i["index"][:-1] for i in infos]), arrays["index"])
     np.testing.assert_allclose(np.concatenate([i["weights"][:-1] for i in infos]), w)
-    run_ok(["train", "--dataset", "minari:test/sel-v0", "--algo", "bc", "--out", str(tmp_path / "m"), *FAST], capsys)
+    run_ok(["train", *fast_envelope, "--dataset", "minari:test/sel-v0", "--algo", "bc", "--out", str(tmp_path / "m"), *FAST], capsys)
 
 
 def test_ensemble_on_the_command_line(tiny_h5, tmp_path, capsys, fast_envelope):
-    out = run_ok(["envelope", "--dataset", str(tiny_h5), "--out", str(tmp_path / "e.png"), "--quiet",
+    out = run_ok(["envelope", *fast_envelope, "--dataset", str(tiny_h5), "--out", str(tmp_path / "e.png"), "--quiet",
                   "--ensemble", "3", "--ensemble-rule", "best"], capsys)
     assert "ensemble of 3 envelopes combined by best" in out and "member 2:" in out and "tightness" in out
-    run_ok(["train", "--dataset", str(tiny_h5), "--ensemble", "2", "--ensemble-rule", "min",
+    run_ok(["train", *fast_envelope, "--dataset", str(tiny_h5), "--ensemble", "2", "--ensemble-rule", "min",
             "--out", str(tmp_path / "r"), *FAST], capsys)
     env = json.loads((tmp_path / "r" / "envelope.json").read_text())
     assert env["ensemble"] == 2 and env["ensemble_rule"] == "min" and len(env["members"]) == 2
     assert 0 <= env["fraction_at_or_below"] <= 1 and "mean_gap" in env
-    run_ok(["select", "--dataset", str(tiny_h5), "--ensemble", "2", "--out", str(tmp_path / "s.h5"), "--quiet"],
+    run_ok(["select", *fast_envelope, "--dataset", str(tiny_h5), "--ensemble", "2", "--out", str(tmp_path / "s.h5"), "--quiet"],
            capsys)
     assert json.loads(read_h5(tmp_path / "s.h5")[1]["selection"])["config"]["envelope"]["ensemble"] == 2
 

@@ -101,7 +101,7 @@ def test_select_pairs_selects_with_the_clipped_envelope(monkeypatch):
     batch = Batch(obs, np.zeros((8, 1), np.float32), G.astype(np.float32), obs, np.ones(8, bool), np.zeros(8, bool), {})
 
     def fake_fit(observations, returns, **kwargs):
-        return Envelope([], np.zeros(2), np.ones(2), 10.0, EnvelopeConfig(), [], 1, fitted_values=V)
+        return Envelope([], np.zeros(2), np.ones(2), 10.0, EnvelopeConfig(), [], 1, 1, 0.0, fitted_values=V)
 
     monkeypatch.setattr(algo, "fit_envelope", fake_fit)
     sel = algo.select_pairs(batch, "bail")

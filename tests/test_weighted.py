@@ -132,15 +132,15 @@ def test_weighted_bc_fits_the_weighted_mean_action():
 
 def test_train_bail_weighted_end_to_end(tiny_h5, tmp_path, capsys, fast_envelope):
     run = tmp_path / "w"
-    out = run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--out", str(run), *FAST], capsys)
+    out = run_ok(["train", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--out", str(run), *FAST], capsys)
     assert "final evaluation after 200 updates" in out
     env = json.loads((run / "envelope.json").read_text())
     assert env["effective_fraction"] == pytest.approx(0.25, rel=1e-6) and env["weight_beta"] > 0
     config = json.loads((run / "config.json").read_text())
     assert config["selection"]["weight_beta"] is None and config["selection"]["weight_fraction"] is None
-    run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--out", str(tmp_path / "b"),
+    run_ok(["train", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--out", str(tmp_path / "b"),
             "--weight-beta", "0.5", *FAST], capsys)
     assert json.loads((tmp_path / "b" / "envelope.json").read_text())["weight_beta"] == 0.5
     for bad in (["--weight-beta", "0"], ["--weight-beta", "-1"], ["--weight-beta", "x"], ["--weight-fraction", "0"],
                 ["--weight-fraction", "1.5"]):
-        run_user_error(["train", "--dataset", str(tiny_h5), "--algo", "bail-weighted", *bad, *FAST], capsys)
+        run_user_error(["train", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail-weighted", *bad, *FAST], capsys)

@@ -59,6 +59,14 @@ class SelectionConfig:
     weight_pool: float = 1.0
     envelope: EnvelopeConfig = EnvelopeConfig()
 
+    def __post_init__(self) -> None:
+        for name in ("fraction", "weight_fraction", "weight_pool"):
+            value = getattr(self, name)
+            if value is not None and not 0 < value <= 1:
+                raise ConfigError(f"selection.{name} must be in (0, 1], got {value}")
+        if self.weight_beta is not None and not self.weight_beta > 0:
+            raise ConfigError(f"selection.weight_beta must be positive, got {self.weight_beta}")
+
 
 @dataclass
 class Selection:
