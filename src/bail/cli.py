@@ -453,8 +453,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "[selection] settings of the options below or of --config, and write them as a dataset.")
     s.add_argument("--config", metavar="FILE", help="TOML run file, as for bail train --config (default: none)")
     where = s.add_mutually_exclusive_group(required=True)
-    where.add_argument("--out", help="output file: .h5/.hdf5 (D4RL layout) or .npz")
-    where.add_argument("--minari", help="new local Minari dataset id, e.g. bail/hopper-selected-v0")
+    where.add_argument("--out", help="output file: .h5/.hdf5 (D4RL layout) or .npz (default: none; give --out "
+                       "or --minari)")
+    where.add_argument("--minari", help="new local Minari dataset id, e.g. bail/hopper-selected-v0 (default: none)")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     add_config_options(
         s, TrainConfig, short=TRAIN_SHORT, types=SELECTION_TYPES,
