@@ -22,7 +22,7 @@ def test_kill_and_resume_gives_identical_batch(tmp_path):
     subprocess.run(cmd(ref_path), check=True, capture_output=True)
     ref = load_batch(ref_path)
     rng = np.random.default_rng(1)
-    trials, identical = 3, 0
+    trials, identical = 2, 0  # bench/soak.py kills at 20 random points
     for trial in range(trials):
         out = tmp_path / f"killed{trial}.h5"
         ckpt = out.with_name(out.name + ".ckpt")

@@ -26,13 +26,14 @@ def test_kill_and_resume_gives_identical_run(tiny_h5, tmp_path):
     subprocess.run(cli("train", "--dataset", str(tiny_h5), "--out", str(ref), *ARGS), check=True)
     ref_policy, _ = load_tensors(ref / "policy.safetensors")
     rng = np.random.default_rng(0)
-    trials, identical = 3, 0
-    for trial in range(trials):
+    # two kills: before the first evaluation row, and mid-training (bench/soak.py kills at 20
+    # random points of both commands; tests/test_faults.py at every stage)
+    trials, identical = 2, 0
+    for trial, wait_rows in enumerate((0, 6)):
         run = tmp_path / f"killed{trial}"
         proc = subprocess.Popen(cli("train", "--dataset", str(tiny_h5), "--out", str(run), *ARGS))
         # kill somewhere between start-up and the end of training
         deadline = time.time() + 60
-        wait_rows = int(rng.integers(0, 10))
         while time.time() < deadline and proc.poll() is None:
             rows = (run / "metrics.csv").read_text().count("\n") - 1 if (run / "metrics.csv").exists() else -1
             if rows >= wait_rows:
