@@ -10,7 +10,8 @@ import numpy as np
 from bail.cli import main
 from bail.nets import load_tensors
 
-ARGS = ["--algo", "bail", "--updates", "1200", "--eval-every", "100", "--episodes", "1", "--quiet"]
+ARGS = ["--algo", "bail", "--updates", "1200", "--eval-every", "100", "--episodes", "1", "--quiet",
+        "--selection.envelope.max-updates", "600", "--selection.envelope.val-every", "100"]
 
 
 def cli(*argv):
