@@ -26,7 +26,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
-
 from flops import bc_update_flops, ddpg_update_flops, envelope_epoch_flops  # noqa: E402
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
@@ -64,6 +63,7 @@ def hopper_like(m: int, seed=0):
 def bc_seeds_program(seeds=1, m=100_000):
     """A jitted, vmapped BC scan ``f(state, keys, x, y, n)`` over ``seeds`` seeds, with its inputs."""
     import jax
+
     from bail.imitation import BCConfig, bc_program
     b = hopper_like(m)
     program = bc_program(b.observations, b.actions, -np.ones(3, np.float32), np.ones(3, np.float32), BCConfig())

@@ -23,7 +23,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
-
 from run import bc_seeds_program, hopper_like  # noqa: E402
 
 RUNTIME = ("PjitFunction", "PjRt", "Execute", "Allocate", "Handle inputs", "ParseArguments",
@@ -62,6 +61,7 @@ def show(title: str, wall: float, ops: collections.Counter, per: int) -> dict:
 
 def main() -> None:
     import jax
+
     from bail.envelope import fit_envelope
     n = 2000
     results = {}

@@ -6,13 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import hopper_like_batch
 
 import bail
 from bail.cli import main
 from bail.data import save_batch
 from bail.errors import BailError
-
-from conftest import hopper_like_batch
 
 SETTINGS = dict(updates=40, eval_every=20, eval_episodes=1)
 

@@ -10,13 +10,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import hopper_like_batch
 from safetensors import safe_open
 
 import bail.train
 from bail.cli import main
 from bail.nets import Policy
-
-from conftest import hopper_like_batch
 
 FAST = ["--updates", "200", "--eval-every", "100", "--episodes", "2", "--quiet"]
 

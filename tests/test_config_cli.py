@@ -11,6 +11,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+from conftest import hopper_like_batch
 
 from bail.algos.bail import SelectionConfig
 from bail.algos.bcq import BCQConfig
@@ -24,8 +25,6 @@ from bail.experiments.grid import sweep_from_spec
 from bail.imitation import BCConfig
 from bail.nets import load_tensors
 from bail.train import TrainConfig
-
-from conftest import hopper_like_batch
 
 FAST = ["--updates", "40", "--eval-every", "20", "--episodes", "1", "--quiet"]
 CONFIGS = (TrainConfig, SelectionConfig, EnvelopeConfig, BCConfig, BCQConfig, ProgressiveConfig, CollectConfig)

@@ -8,12 +8,11 @@ import warnings
 import h5py
 import numpy as np
 import pytest
+from conftest import hopper_like_batch
 
 from bail.data import Batch, export_minari, load_batch, save_batch, validate_batch
 from bail.data.batch import KEYS
 from bail.errors import DatasetError, EnvError
-
-from conftest import hopper_like_batch
 
 ATTRS = {"env_id": "Hopper-v5", "agent": "ddpg", "noise": 0.5, "seed": 3, "steps": 1000,
          "flag": True, "stats": {"return_mean": 1.5, "lengths": [3, 4]}, "none": None,

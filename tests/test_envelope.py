@@ -275,6 +275,7 @@ def test_batched_epoch_shuffles_equal_one_permutation_per_epoch(n):
     """The fit draws several epochs' shuffles in one dispatch; they must be the sequence of
     `key, sub = split(key); permutation(sub, n)` it drew one epoch at a time."""
     import jax
+
     from bail.envelope import _permute, _shuffle_keys, permutation
     key = jax.random.PRNGKey(3)
     expected = []

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import bail.evaluate
-
 from bail.envs import make_env, normalized_score
 from bail.evaluate import EvalResult, evaluate
 from bail.nets import Policy, init_mlp, to_numpy

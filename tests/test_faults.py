@@ -8,6 +8,7 @@ import stat
 
 import numpy as np
 import pytest
+from conftest import hopper_like_batch
 
 import bail.algos.bail
 import bail.nets
@@ -20,8 +21,6 @@ from bail.experiments.runner import LOCK_FILE, run_sweep, sweep_lock
 from bail.files import write_text
 from bail.nets import load_tensors, save_tensors
 from bail.train import TrainConfig, train
-
-from conftest import hopper_like_batch
 
 ARGS = ["--updates", "40", "--eval-every", "20", "--episodes", "1", "--quiet"]
 

@@ -7,12 +7,11 @@ exit status 2 and no run output (CLI). Unusual but valid files must train.
 import h5py
 import numpy as np
 import pytest
+from conftest import hopper_like_batch
 
 from bail.cli import main
 from bail.data import load_batch, save_batch
 from bail.errors import BailError
-
-from conftest import hopper_like_batch
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 TINY = ["--updates", "10", "--eval-every", "10", "--episodes", "1", "--quiet"]

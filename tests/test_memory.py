@@ -11,7 +11,16 @@ from bail.data import Batch
 from bail.data.io import load_batch, save_batch
 from bail.data.validate import validate_batch
 from bail.envelope import _epoch, fit_envelope
-from bail.memory import ALIGN, _malloc_trim, aligned, aligned_empty, aligned_rows, is_aligned, release_freed_memory, to_device
+from bail.memory import (
+    ALIGN,
+    _malloc_trim,
+    aligned,
+    aligned_empty,
+    aligned_rows,
+    is_aligned,
+    release_freed_memory,
+    to_device,
+)
 
 
 @pytest.mark.parametrize("shape", [0, 1, 7, (3, 5), (1000, 11), (0, 4)])

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import closeness
 
 from bail.algos.progressive import (
     ProgressiveConfig,
@@ -15,8 +16,6 @@ from bail.errors import ConfigError
 from bail.imitation import BCConfig, train_bc
 from bail.loop import TrainState, run_program
 from bail.nets import mlp
-
-from conftest import closeness
 
 SMALL_BC = BCConfig(hidden=(64, 64))
 

@@ -5,14 +5,13 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_envelope import brute_clip
+from test_returns import brute_force
 
 from bail.data.batch import Batch
 from bail.envelope import clip_value
 from bail.returns import mc_returns
 from bail.selection import select
-
-from test_envelope import brute_clip
-from test_returns import brute_force
 
 finite = st.floats(-100, 100, allow_nan=False, width=32)
 

@@ -2,11 +2,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import closeness
 
 from bail.errors import ConfigError
 from bail.selection import select
-
-from conftest import closeness
 
 
 @pytest.mark.parametrize("seed", range(10))

@@ -171,7 +171,8 @@ RECORD_KEYS = ("resolved_env_id", "resolved_dataset", "bail_version")
 
 
 def train_config(args):
-    """The run's TrainConfig (of ``bail train`` or ``bail envelope``): the defaults (or, with --resume, the run's own config.json), then
+    """The run's TrainConfig (of ``bail train``, ``envelope`` or ``select``): the defaults (or, with
+    --resume, the run's own config.json), then
     the --config file, then the options given on the command line."""
     from bail.config import apply_overrides, read_table_file
     from bail.train import TrainConfig, read_config
@@ -460,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
         s, TrainConfig, short=TRAIN_SHORT, types=SELECTION_TYPES,
         choices={"algo": SELECT_ALGOS, **SELECTION_CHOICES},
         negative={"selection.envelope.clip": ("--no-clip",)}, groups={"": "data"},
-        only=lambda path: path in ("dataset", "env_id", "algo", "seed", "clip_actions") or path.startswith("selection."))
+        only=lambda path: (path in ("dataset", "env_id", "algo", "seed", "clip_actions")
+                           or path.startswith("selection.")))
     s.set_defaults(func=cmd_select)
 
     v = sub.add_parser("evaluate", help="roll out a saved policy")

@@ -17,7 +17,6 @@ from bail.errors import ConfigError
 from bail.memory import aligned_empty, release_freed_memory, to_device
 from bail.nets import Params, device_states, init_mlp, mlp, mlp_numpy, to_numpy
 
-
 VAL_CHUNK = 8192  # rows per validation-loss chunk
 VALUE_CHUNK = 8192  # rows per chunk of Envelope.values
 ENSEMBLE_RULES = ("mean", "min", "best")

@@ -14,8 +14,8 @@ not a dependency) and otherwise leaves the process's setting alone.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

@@ -119,7 +119,7 @@ class Policy:
         save_tensors(path, tensors, metadata or {})
 
     @classmethod
-    def load(cls, path: str | Path) -> "Policy":
+    def load(cls, path: str | Path) -> Policy:
         tensors, _ = load_tensors(path)
         try:
             nets = unflatten_params({k: v for k, v in tensors.items() if "/" in k})
@@ -151,7 +151,7 @@ def unflatten_params(tensors: dict[str, np.ndarray]) -> dict[str, list[dict[str,
             raise CheckpointError(f"unexpected tensor name {key!r} in checkpoint") from None
     out = {}
     for name, layers in nets.items():
-        if sorted(layers) != list(range(len(layers))) or any(set(l) != {"w", "b"} for l in layers.values()):
+        if sorted(layers) != list(range(len(layers))) or any(set(layer) != {"w", "b"} for layer in layers.values()):
             raise CheckpointError(f"checkpoint network {name!r} has missing layers or tensors")
         out[name] = [layers[i] for i in range(len(layers))]
     return out

@@ -38,8 +38,8 @@ from bail.errors import ConfigError
 from bail.imitation import BCConfig
 from bail.loop import Program
 from bail.memory import to_device
-from bail.selection import border_score
 from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
+from bail.selection import border_score
 
 
 @dataclass(frozen=True)

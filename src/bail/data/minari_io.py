@@ -15,9 +15,9 @@ import numpy as np
 
 from bail.data.batch import Batch
 from bail.data.io import MINARI_PREFIX
-from bail.files import json_default, one_line
 from bail.data.validate import validate_batch
 from bail.errors import DatasetError, EnvError
+from bail.files import json_default, one_line
 
 ATTRS_KEY = "bail_attrs"  # Minari metadata entry holding the batch's attrs as JSON
 

@@ -161,8 +161,8 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
     for b in batch_names:
         info = batches.get(b, {})
         behaviour = behaviour_stats([info]) if info else None
-        per_batch.append([b, _cell(behaviour and (*behaviour, 1)), *(_cell(_final([r for r in runs if r.batch == b and r.algo == a]))
-                                                 for a in algos)])
+        cells = [_cell(_final([r for r in runs if r.batch == b and r.algo == a])) for a in algos]
+        per_batch.append([b, _cell(behaviour and (*behaviour, 1)), *cells])
     iqm_rows = [[env, *(_iqm_cell([r for r in runs if r.env_id == env and r.algo == a]) for a in algos)]
                 for env in envs]
     md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std (ddof 0) over batches and "

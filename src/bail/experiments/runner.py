@@ -12,8 +12,8 @@ import json
 import multiprocessing
 import os
 from collections.abc import Callable
-from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
