@@ -81,6 +81,10 @@ class _Clipped:
 
     clip: float | None
 
+    def values(self, observations: np.ndarray) -> np.ndarray:
+        """Unclipped V(s) (each subclass's own)."""
+        raise NotImplementedError
+
     def clipped(self, values: np.ndarray) -> np.ndarray:
         """min(V, C) of already computed values (V itself when clipping is off)."""
         return values if self.clip is None else np.minimum(values, self.clip)
@@ -145,14 +149,18 @@ class EnvelopeEnsemble(_Clipped):
     config: EnvelopeConfig
     fitted_values: np.ndarray | None = field(default=None, repr=False)  # combined V of the fit's observations
 
+    def _best(self) -> int:
+        """The member with the lowest validation loss (the first on ties)."""
+        return int(np.argmin([m.val_loss for m in self.members]))
+
     @property
     def chosen(self) -> int | None:
         """The member the ``best`` rule takes (lowest validation loss); None for the other rules."""
-        return int(np.argmin([m.val_loss for m in self.members])) if self.rule == "best" else None
+        return self._best() if self.rule == "best" else None
 
     def values(self, observations: np.ndarray) -> np.ndarray:
         if self.rule == "best":
-            return self.members[self.chosen].values(observations)
+            return self.members[self._best()].values(observations)
         return combine(np.stack([m.values(observations) for m in self.members]), self.rule, None)
 
     def summary(self) -> dict:
@@ -486,15 +494,17 @@ def _fit(observations: np.ndarray, returns: np.ndarray, seed: int, progress: boo
 
     members = [Envelope(b["params"], mean, std, None, cfg, h, b["epoch"], b["update"], b["loss"])
                for b, h in zip(best, history)]
-    for m in members:
-        m.fitted_values = m.values(obs)
+    fitted = [m.values(obs) for m in members]
+    for m, v in zip(members, fitted):
+        m.fitted_values = v
+    envelope: Envelope | EnvelopeEnsemble
     if N == 1:
-        envelope = members[0]
+        envelope, V = members[0], fitted[0]
     else:
+        V = combine(np.stack(fitted), cfg.ensemble_rule, [m.val_loss for m in members])
         envelope = EnvelopeEnsemble(members, cfg.ensemble_rule, None, cfg)
-        envelope.fitted_values = combine(np.stack([m.fitted_values for m in members]), cfg.ensemble_rule,
-                                         [m.val_loss for m in members])
+        envelope.fitted_values = V
     if cfg.clip:
-        envelope.clip = clip_value(envelope.fitted_values, G, clip_window(len(G), cfg.clip_window))
+        envelope.clip = clip_value(V, G, clip_window(len(G), cfg.clip_window))
     release_freed_memory()  # the fit's device buffers and the clipping pass's sort
     return envelope

@@ -39,11 +39,13 @@ def selected_batch(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConf
     settings = {"algo": algo, "rule": SELECTION_OF[algo], "seed": seed, "selected": len(index),
                 "source_size": len(batch), "config": asdict(cfg), "bail_version": bail.__version__}
     if sel.envelope is not None:
+        assert sel.values is not None  # a selection with an envelope has its values
         extra["values"] = sel.envelope.clipped(sel.values)[index]
         settings["clip"] = sel.envelope.clip
     if sel.weights is not None:
         extra["weights"] = sel.weights[index]
         settings.update(weight_beta=sel.beta, effective_fraction=effective_fraction(sel.weights))
     attrs = {"env_id": batch.env_id, "source": source, "source_attrs": batch.attrs, "selection": settings}
-    rows = Batch(*(getattr(batch, key)[index] for key in KEYS), attrs={k: v for k, v in attrs.items() if v is not None})
+    rows = Batch(**{key: getattr(batch, key)[index] for key in KEYS},
+                 attrs={k: v for k, v in attrs.items() if v is not None})
     return rows, extra

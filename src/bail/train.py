@@ -227,6 +227,8 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
             raise ConfigError(f"{out}: this run trained on a batch in memory: pass the same batch again to resume it")
     elif (out / "config.json").exists():
         raise ConfigError(f"{out}: run directory already holds a run; choose another --out or pass --resume")
+    elif config is None:
+        raise ConfigError("train needs a config unless it resumes a run (resume=True)")
     if batch is not None and config.dataset is not None:
         raise ConfigError("give either a batch in memory or config.dataset, not both")
     if config.algo not in ALGOS:
@@ -356,7 +358,7 @@ def _data_digest(data: tuple) -> str:
     """SHA-256 of the training data's bytes, array after array, read in place (no copies)."""
     h = hashlib.sha256()
     for d in data:
-        h.update(np.ascontiguousarray(d))
+        h.update(np.ascontiguousarray(d))  # type: ignore[arg-type]  # numpy's stubs: __buffer__ only on 3.12+
     return h.hexdigest()
 
 
@@ -364,6 +366,7 @@ def _write_envelope(out: Path, sel: Selection, selected: int, title: str) -> Non
     """``envelope.json`` (clipping value, where the fit stopped (per member for an ensemble),
     ``envelope_stats``: the fit's tightness) and the Figure-1 ``envelope.png``."""
     env = sel.envelope
+    assert env is not None and sel.values is not None  # the caller checked; its values come with it
     write_json(out / "envelope.json", {
         "clip": env.clip, **env.summary(),
         **({} if sel.weights is None else {"weight_beta": sel.beta,

@@ -91,7 +91,7 @@ class ReplayBuffer:
             for arr, buf in zip(host, self.data):
                 piece = np.zeros((self.chunk,) + buf.shape[1:], np.float32)
                 piece[: hi - lo] = np.asarray(arr[lo:hi], np.float32).reshape((hi - lo,) + buf.shape[1:])
-                pieces.append(piece)
+                pieces.append(jnp.asarray(piece))
             self.data = _write_chunk(self.data, Replay(*pieces), jnp.int32(self.size))
             self.size += hi - lo
 
@@ -293,6 +293,7 @@ class DDPG(OffPolicyAgent):
     name = "ddpg"
     start_steps = 1000  # docs/design.md §4.8: 1 000 uniformly random steps first
     loss_names = ("critic_loss", "actor_loss")
+    state: DDPGState
 
     def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
                  seed: int = 0, config: DDPGConfig = DDPGConfig(), chunk: int = 1000):

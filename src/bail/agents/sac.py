@@ -165,6 +165,7 @@ class SAC(OffPolicyAgent):
     name = "sac"
     start_steps = 10_000  # docs/design.md §4.8: the BAIL paper's SAC batches begin with 10 000 random steps
     loss_names = ("critic_loss", "actor_loss", "alpha_loss", "alpha")
+    state: SACState
 
     def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
                  seed: int = 0, config: SACConfig = SACConfig(), chunk: int = 1000):

@@ -156,6 +156,7 @@ class TD3(OffPolicyAgent):
     name = "td3"
     start_steps = 25_000  # main.py: start_timesteps 25e3 uniformly random steps
     loss_names = ("critic_loss", "actor_loss")
+    state: TD3State
 
     def __init__(self, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
                  seed: int = 0, config: TD3Config = TD3Config(), chunk: int = 1000):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bail.data import Batch
-from bail.envelope import Envelope, EnvelopeConfig, fit_envelope
+from bail.envelope import Envelope, EnvelopeConfig, EnvelopeEnsemble, fit_envelope
 from bail.errors import ConfigError
 from bail.memory import release_freed_memory
 from bail.returns import mc_returns
@@ -66,7 +66,7 @@ class Selection:
 
     mask: np.ndarray  # (m,) bool
     returns: np.ndarray  # (m,) float64, G of eq. (1)
-    envelope: Envelope | None  # None for selections that need no envelope
+    envelope: Envelope | EnvelopeEnsemble | None  # None for selections that need no envelope
     values: np.ndarray | None  # (m,) unclipped V(s_i)
     weights: np.ndarray | None = None  # (m,) bail-weighted's sampling probabilities (0 outside the mask)
     beta: float | None = None  # the β of those weights
@@ -115,6 +115,7 @@ def select_pairs(batch: Batch, algo: str, cfg: SelectionConfig = SelectionConfig
     # Step 2: the upper envelope of eq. (3), fitted with early stopping, clipped by appendix B.3.
     envelope = fit_envelope(batch.observations, G, seed=seed, progress=progress, config=cfg.envelope)
     V = envelope.fitted_values
+    assert V is not None  # fit_envelope sets the values of the fit's observations
     V_clipped = envelope.clipped(V)
     # Step 3: keep the pairs near the envelope, eq. (4) or (5), or weigh them by closeness.
     if rule == "weighted":
