@@ -16,7 +16,9 @@ import shlex  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
+from collections.abc import Mapping  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 from bail.errors import BailError, CheckpointError, ConfigError  # noqa: E402
 
@@ -73,8 +75,8 @@ def _negative_name(path: str) -> str:
 
 
 def add_config_options(parser: argparse.ArgumentParser, cls: type,
-                       short: dict[str, tuple[str, ...]] | None = None, types: dict | None = None,
-                       choices: dict | None = None, negative: dict[str, tuple[str, ...]] | None = None,
+                       short: Mapping[str, tuple[str, ...]] | None = None, types: dict | None = None,
+                       choices: dict | None = None, negative: Mapping[str, tuple[str, ...]] | None = None,
                        groups: dict[str, str] | None = None, only=None) -> None:
     """One option per leaf field of the config dataclass ``cls`` (nested ones included), generated
     from the dataclasses (bail.config.config_fields), so that new fields appear by themselves.
@@ -90,7 +92,7 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type,
 
     short, types, choices = short or {}, types or {}, choices or {}
     negative, groups = negative or {}, groups or {}
-    made: dict[str, argparse._ArgumentGroup] = {}
+    made: dict[str, argparse._ActionsContainer] = {}
     for f in config_fields(cls):
         if only is not None and not only(f.path):
             continue
@@ -101,7 +103,7 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type,
         where = made[table]
         names = list(dict.fromkeys([*short.get(f.path, ()), _option_name(f.path)]))
         doc = (f.help or f.path).replace("%", "%%")  # argparse expands %(...)s in help
-        common = dict(dest=CONFIG_DEST + f.path, default=argparse.SUPPRESS)
+        common: dict[str, Any] = dict(dest=CONFIG_DEST + f.path, default=argparse.SUPPRESS)
         if f.type is bool:
             off = (_negative_name(f.path), *negative.get(f.path, ()))
             action = where.add_argument(*names, *off, action=_Flag, negative=off,
@@ -120,7 +122,7 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type,
                 kwargs.update(choices=list(choices[f.path]), metavar=None)
             action = where.add_argument(*names, help=f"{doc} (default: {format_default(f.default)})",
                                         **kwargs, **common)
-        action.config_path, action.config_default = f.path, f.default
+        action.config_path, action.config_default = f.path, f.default  # type: ignore[attr-defined]
 
 
 def given_config(args: argparse.Namespace) -> dict:
@@ -255,7 +257,7 @@ def cmd_select(args) -> None:
 
 def cmd_envelope(args) -> None:
     from bail.algos.bail import batch_returns
-    from bail.envelope import envelope_stats, fit_envelope
+    from bail.envelope import EnvelopeEnsemble, envelope_stats, fit_envelope
     from bail.plots import plot_envelope
     from bail.train import prepare_batch
 
@@ -265,9 +267,10 @@ def cmd_envelope(args) -> None:
     env = fit_envelope(batch.observations, G, seed=config.seed, progress=not args.quiet,
                        config=config.selection.envelope)
     V = env.fitted_values
+    assert V is not None  # fit_envelope sets the values of the fit's observations
     plot_envelope(V, G, env.clip, args.out, title=f"Upper envelope, {env_id or 'batch'} ({len(batch)} transitions)")
-    members = getattr(env, "members", [env])
-    if len(members) > 1:
+    members = env.members if isinstance(env, EnvelopeEnsemble) else [env]
+    if isinstance(env, EnvelopeEnsemble) and len(members) > 1:
         chosen = "" if env.chosen is None else f" (the best: member {env.chosen})"
         print(f"ensemble of {len(members)} envelopes combined by {env.rule}{chosen}")
     for k, m in enumerate(members):
