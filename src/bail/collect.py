@@ -113,8 +113,9 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     env = make_env(c.env_id)
     chunk = int(env.spec.max_episode_steps or 1000) if env.spec is not None else 1000
     agent = make_agent(c.agent, obs_dim, low, high, capacity=c.steps, seed=c.seed, chunk=chunk)
+    start_steps = agent.start_steps if c.start_steps is None else c.start_steps
     if c.start_steps is None:  # the agent's default; the batch and the checkpoint record the number
-        c = replace(c, start_steps=agent.start_steps)
+        c = replace(c, start_steps=start_steps)
     rng = np.random.default_rng(c.seed)
 
     buf = {"observations": np.zeros((c.steps, obs_dim), np.float32),
@@ -139,7 +140,7 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
         with single_thread_blas():
             episode_start = t0
             for t in range(t0, c.steps):
-                if t < c.start_steps:
+                if t < start_steps:
                     action = rng.uniform(low, high).astype(np.float32)
                 else:
                     action = agent.explore(obs, rng, c.noise)
@@ -178,7 +179,7 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     final_mean, final_std = final_policy_stats(eval_steps, eval_returns, c.steps, c.final_fraction)
     attrs = {
         "env_id": c.env_id, "agent": c.agent, "noise": float(c.noise), "seed": int(c.seed),
-        "steps": int(c.steps), "start_steps": int(c.start_steps), "eval_every": int(c.eval_every),
+        "steps": int(c.steps), "start_steps": int(start_steps), "eval_every": int(c.eval_every),
         "eval_episodes": int(c.eval_episodes), "final_policy_mean": final_mean,
         "final_policy_std": final_std, "eval_steps": eval_steps, "eval_returns": eval_returns,
         "version": bail.__version__,
