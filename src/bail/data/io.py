@@ -162,6 +162,7 @@ def _read_npz(path: Path) -> dict[str, Any]:
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DatasetError(f"{path}: not an npz archive (a single .npy array)")
     raw: dict[str, Any] = {}
+    assert archive.zip is not None  # None only once the archive is closed
     check_fits_in_memory(path, sum(info.file_size for info in archive.zip.infolist()))
     with archive:
         for key in (*KEYS, NPZ_ATTRS_KEY):

@@ -175,14 +175,14 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None, over
         ends = np.flatnonzero(batch.episode_ends())
         starts = np.concatenate([[0], ends[:-1] + 1])
         buffers = []
-        for k, (s, e) in enumerate(zip(starts, ends)):
-            steps = slice(s, e + 1)
+        for k, (s, end) in enumerate(zip(starts, ends)):
+            steps = slice(s, end + 1)
             truncations = batch.timeouts[steps].copy()
-            truncations[-1] |= not batch.terminals[e]
+            truncations[-1] |= not batch.terminals[end]
             buffers.append(EpisodeBuffer(
                 id=k,
                 observations=np.concatenate([batch.observations[steps],
-                                             batch.next_observations[e:e + 1]]),
+                                             batch.next_observations[end:end + 1]]),
                 actions=batch.actions[steps], rewards=batch.rewards[steps],
                 terminations=batch.terminals[steps].copy(), truncations=truncations,
                 infos={key: _padded(np.asarray(arr)[steps]) for key, arr in (step_infos or {}).items()} or None))
