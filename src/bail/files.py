@@ -15,7 +15,7 @@ import numpy as np
 from bail.errors import BailError, WriteError
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], None],
+def atomic_write(path: str | Path, write: Callable[[Path], object],
                  error: type[BailError] = WriteError) -> None:
     """Run ``write(tmp)`` on a fresh temporary path next to ``path``, fsync it, rename it over.
 

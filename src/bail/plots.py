@@ -49,8 +49,9 @@ def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.nda
             band = ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
             handles.append((line, band))
             labels.append(algo)
-        if behaviour.get(batch) is not None:
-            m, s = behaviour[batch]
+        final = behaviour.get(batch)
+        if final is not None:
+            m, s = final
             line = ax.axhline(m, color="black", ls="--", lw=1.2)
             band = ax.axhspan(m - s, m + s, color="black", alpha=0.08, lw=0)
             handles.append((line, band))
