@@ -213,7 +213,8 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
     if not isinstance(batches, list) or not batches:
         raise ConfigError("a sweep needs at least one [[batches]] entry")
 
-    collect, sources, train = [], {}, []
+    collect, train = [], []
+    sources: dict[str, str] = {}  # batch name → dataset path
     for i, b in enumerate(batches):
         b = _table(b, f"[[batches]] #{i + 1}", BATCH_KEYS)
         if "env" not in b:
@@ -227,28 +228,28 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
             name = _unique(_batch_name(b, None), sources)
             dataset = str(shipped_batch_path()) if b["dataset"] == "shipped" else str(b["dataset"])
             sources[name] = dataset
-            entries = [(name, dataset, None)]
+            entries: list[tuple[str, str, str | None]] = [(name, dataset, None)]  # name, dataset, needs
         else:
             entries, batch_seeds = [], b.get("seeds", [0])
             if not _int_list(batch_seeds):
                 raise ConfigError(f"[[batches]] #{i + 1}: seeds must be a non-empty list of integers")
             for seed in batch_seeds:
                 name = _unique(_batch_name(b, seed), sources)
-                path = out / "batches" / f"{name}.h5"
+                batch_path = out / "batches" / f"{name}.h5"
                 try:
                     config = CollectConfig(env_id=b["env"], agent=b.get("agent", "ddpg"),
                                            noise=float(b.get("noise", 0.5)), steps=int(b.get("steps", 1_000_000)),
                                            seed=int(seed), start_steps=b.get("start_steps"))
                 except (TypeError, ValueError) as e:
                     raise ConfigError(f"[[batches]] #{i + 1}: {e}") from None
-                collect.append(CollectCell(name, config, path))
-                sources[name] = str(path)
-                entries.append((name, str(path), name))
+                collect.append(CollectCell(name, config, batch_path))
+                sources[name] = str(batch_path)
+                entries.append((name, str(batch_path), name))
         for name, dataset, needs in entries:
             for algo in algos:
                 for seed in variants[algo].seeds or seeds:
-                    config = replace(variants[algo].train_config(base), dataset=dataset, env_id=b["env"], seed=seed)
-                    train.append(TrainCell(name, algo, seed, config, out / "runs" / name / algo / f"s{seed}", needs))
+                    cfg = replace(variants[algo].train_config(base), dataset=dataset, env_id=b["env"], seed=seed)
+                    train.append(TrainCell(name, algo, seed, cfg, out / "runs" / name / algo / f"s{seed}", needs))
     return Sweep(str(spec.get("name", out.name)), spec, tuple(collect), tuple(train), sources)
 
 
