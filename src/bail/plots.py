@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -70,7 +71,7 @@ def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.nda
     plt.close(fig)
 
 
-def tile_images(images: dict[str, str | Path], path: str | Path, title: str) -> None:
+def tile_images(images: Mapping[str, str | Path], path: str | Path, title: str) -> None:
     """Several saved figures (e.g. each batch's Figure-1 envelope) side by side in one PNG,
     two per row, each under its key."""
     n = len(images)

@@ -181,7 +181,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
     written += [out / "table1.md", out / "table1.csv"]
 
     # Figures 2–3 and the ablations: learning curves per batch, mean ± std over seeds.
-    behaviour = {b: behaviour_stats([batches[b]]) if b in batches else None for b in batch_names}
+    final_behaviour = {b: behaviour_stats([batches[b]]) if b in batches else None for b in batch_names}
     for name, paper_figure, compared in FIGURES:
         present = [a for a in compared if any(r.algo == a for r in runs)]
         if len(present) < 2:
@@ -199,7 +199,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
             if curves:
                 panels[b] = curves
         title = f"{' vs '.join(LABELS.get(a, a) for a in present)} (paper {paper_figure}); mean ± std over seeds"
-        plot_curves(panels, behaviour, out / name, title)
+        plot_curves(panels, final_behaviour, out / name, title)
         written.append(out / name)
 
     # Figure 1: the upper envelope of each batch, from its first BAIL run, and all of them tiled.
