@@ -12,10 +12,11 @@ import json
 import multiprocessing
 import os
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from bail.data import load_batch
 from bail.errors import BailError, ConfigError, WriteError
@@ -142,7 +143,7 @@ class _Inline:
 
     slots = 1
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.done: list[tuple[object, tuple]] = []
 
     def submit(self, cell):
@@ -166,7 +167,7 @@ class _Pool:
             cores.put(available[i % len(available)])
         self.slots = workers
         self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=pin_to_core, initargs=(cores,))
-        self.futures = {}
+        self.futures: dict[Future, object] = {}  # future → its cell
 
     def submit(self, cell):
         self.futures[self.pool.submit(run_cell, cell)] = cell
@@ -197,13 +198,13 @@ class _Ray:
             raise ConfigError("--backend ray needs Ray: pip install 'bail[ray]'") from None
         self.ray = ray
         if not ray.is_initialized():
-            kwargs = {} if address else {"num_cpus": workers}
+            kwargs: dict[str, Any] = {} if address else {"num_cpus": workers}
             try:
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
             except (ConnectionError, RuntimeError, ValueError) as e:
                 raise ConfigError(f"cannot connect to the Ray cluster at {address}: {e}") from None
         self.task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_cell)
-        self.refs = {}
+        self.refs: dict[Any, object] = {}  # Ray object ref → its cell
 
     def submit(self, cell):
         self.refs[self.task.remote(cell)] = cell
@@ -265,6 +266,7 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     if total == 0:
         return SweepSummary(0, skipped, [])
 
+    executor: _Inline | _Pool | _Ray
     if backend == "ray":
         executor = _Ray(address, workers)
     else:
