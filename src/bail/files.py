@@ -6,15 +6,16 @@ import json
 import os
 import stat
 import uuid
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from bail.errors import BailError, WriteError
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], None],
+def atomic_write(path: str | Path, write: Callable[[Path], object],
                  error: type[BailError] = WriteError) -> None:
     """Run ``write(tmp)`` on a fresh temporary path next to ``path``, fsync it, rename it over.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -49,8 +50,9 @@ def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.nda
             band = ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
             handles.append((line, band))
             labels.append(algo)
-        if behaviour.get(batch) is not None:
-            m, s = behaviour[batch]
+        final = behaviour.get(batch)
+        if final is not None:
+            m, s = final
             line = ax.axhline(m, color="black", ls="--", lw=1.2)
             band = ax.axhspan(m - s, m + s, color="black", alpha=0.08, lw=0)
             handles.append((line, band))
@@ -69,7 +71,7 @@ def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.nda
     plt.close(fig)
 
 
-def tile_images(images: dict[str, str | Path], path: str | Path, title: str) -> None:
+def tile_images(images: Mapping[str, str | Path], path: str | Path, title: str) -> None:
     """Several saved figures (e.g. each batch's Figure-1 envelope) side by side in one PNG,
     two per row, each under its key."""
     n = len(images)

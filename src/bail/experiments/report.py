@@ -161,8 +161,8 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
     for b in batch_names:
         info = batches.get(b, {})
         behaviour = behaviour_stats([info]) if info else None
-        per_batch.append([b, _cell(behaviour and (*behaviour, 1)), *(_cell(_final([r for r in runs if r.batch == b and r.algo == a]))
-                                                 for a in algos)])
+        cells = [_cell(_final([r for r in runs if r.batch == b and r.algo == a])) for a in algos]
+        per_batch.append([b, _cell(behaviour and (*behaviour, 1)), *cells])
     iqm_rows = [[env, *(_iqm_cell([r for r in runs if r.env_id == env and r.algo == a]) for a in algos)]
                 for env in envs]
     md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std (ddof 0) over batches and "
@@ -181,7 +181,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
     written += [out / "table1.md", out / "table1.csv"]
 
     # Figures 2–3 and the ablations: learning curves per batch, mean ± std over seeds.
-    behaviour = {b: behaviour_stats([batches[b]]) if b in batches else None for b in batch_names}
+    final_behaviour = {b: behaviour_stats([batches[b]]) if b in batches else None for b in batch_names}
     for name, paper_figure, compared in FIGURES:
         present = [a for a in compared if any(r.algo == a for r in runs)]
         if len(present) < 2:
@@ -199,7 +199,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
             if curves:
                 panels[b] = curves
         title = f"{' vs '.join(LABELS.get(a, a) for a in present)} (paper {paper_figure}); mean ± std over seeds"
-        plot_curves(panels, behaviour, out / name, title)
+        plot_curves(panels, final_behaviour, out / name, title)
         written.append(out / name)
 
     # Figure 1: the upper envelope of each batch, from its first BAIL run, and all of them tiled.
