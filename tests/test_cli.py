@@ -217,7 +217,7 @@ def test_train_and_evaluate_bcq_and_progressive(tiny_h5, tmp_path, capsys, algo,
 def test_ctrl_c_says_where_progress_is_and_how_to_continue(tiny_h5, tmp_path, capsys, monkeypatch):
     run = tmp_path / "run"
 
-    def interrupted(config, out, progress=True, resume=False):
+    def interrupted(config, out, **kwargs):
         Path(out).mkdir()
         (Path(out) / "config.json").write_text("{}")
         raise KeyboardInterrupt
@@ -227,7 +227,7 @@ def test_ctrl_c_says_where_progress_is_and_how_to_continue(tiny_h5, tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == f"bail: interrupted; progress is saved in {run}; continue with: bail train --resume --out {run}"
 
-    def interrupted_early(config, out, progress=True, resume=False):
+    def interrupted_early(config, out, **kwargs):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(bail.train, "train", interrupted_early)
