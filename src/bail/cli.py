@@ -189,6 +189,7 @@ def train_config(args):
 
 
 def cmd_train(args) -> None:
+    """`bail train`: one run into its run directory; prints where it is and the final evaluation."""
     from bail.train import train
 
     config = train_config(args)
@@ -224,12 +225,14 @@ def _command(argv: list[str]) -> str:
 
 
 def cmd_plot(args) -> None:
+    """`bail plot`: the learning curves of run directories in one PNG."""
     from bail.experiments.report import plot_runs
 
     print(f"wrote {plot_runs(args.runs, args.out)}")
 
 
 def cmd_select(args) -> None:
+    """`bail select`: the pairs a selection keeps, written as a D4RL-layout file or a Minari dataset."""
     from bail.data import save_batch
     from bail.data.minari_io import export_minari
     from bail.selected import SELECT_ALGOS, selected_batch
@@ -256,6 +259,7 @@ def cmd_select(args) -> None:
 
 
 def cmd_envelope(args) -> None:
+    """`bail envelope`: fit the upper envelope, print its fit statistics and plot Figure 1."""
     from bail.algos.bail import batch_returns
     from bail.envelope import EnvelopeEnsemble, envelope_stats, fit_envelope
     from bail.plots import plot_envelope
@@ -288,6 +292,7 @@ def cmd_envelope(args) -> None:
 
 
 def cmd_evaluate(args) -> None:
+    """`bail evaluate`: roll out a saved policy and print its return (and normalised score)."""
     import json
 
     from bail.envs import env_spaces
@@ -317,6 +322,7 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_collect(args) -> None:
+    """`bail collect`: train a behaviour agent and write its replay buffer as a batch."""
     from bail.collect import CollectConfig, checkpoint_path, collect_to_file
 
     out = Path(args.out)
@@ -340,6 +346,7 @@ def cmd_collect(args) -> None:
 
 
 def cmd_sweep(args) -> None:
+    """`bail sweep`: run (or resume) every unfinished cell of a sweep file."""
     from bail.experiments.grid import read_sweep
     from bail.experiments.runner import raise_on_failures, run_sweep
 
@@ -357,6 +364,7 @@ def cmd_sweep(args) -> None:
 
 
 def cmd_report(args) -> None:
+    """`bail report`: Table 1 and the figures of a sweep directory."""
     from bail.experiments.report import report
 
     written = report(args.experiment, args.out)
@@ -366,6 +374,7 @@ def cmd_report(args) -> None:
 
 
 def cmd_info(args) -> None:
+    """`bail info`: what a batch holds and how it was collected."""
     import json
 
     from bail.data import load_batch
@@ -378,6 +387,7 @@ def cmd_info(args) -> None:
 
 
 def cmd_export(args) -> None:
+    """`bail export`: write a batch as a local Minari dataset."""
     from bail.data import export_minari, load_batch
 
     batch = load_batch(args.dataset)
@@ -400,6 +410,7 @@ SELECTION_TYPES = {"selection.fraction": _fraction, "selection.weight_fraction":
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `bail` argument parser with every subcommand."""
     from bail import __version__
     from bail.agents import AGENTS
     from bail.collect import CollectConfig
@@ -526,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the `bail` command on ``argv``; returns the exit status (2 for bad input, 130 on Ctrl-C)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -159,11 +159,13 @@ class EnvelopeEnsemble(_Clipped):
         return self._best() if self.rule == "best" else None
 
     def values(self, observations: np.ndarray) -> np.ndarray:
+        """The combined (unclipped) V(s) of the members by the ensemble's rule, as float64."""
         if self.rule == "best":
             return self.members[self._best()].values(observations)
         return combine(np.stack([m.values(observations) for m in self.members]), self.rule, None)
 
     def summary(self) -> dict:
+        """The ensemble's size, rule, chosen member and each member's fit summary (for envelope.json)."""
         return {"ensemble": len(self.members), "ensemble_rule": self.rule, "chosen_member": self.chosen,
                 "members": [m.summary() for m in self.members]}
 

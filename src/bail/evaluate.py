@@ -50,19 +50,23 @@ class EvalResult:
 
     @property
     def mean(self) -> float:
+        """Mean return over the episodes."""
         return float(np.mean(self.returns))
 
     @property
     def std(self) -> float:
+        """Standard deviation (ddof 0) of the returns."""
         return float(np.std(self.returns))
 
     @property
     def normalized_mean(self) -> float | None:
+        """The mean as a D4RL-normalised score, or None for an env without reference returns."""
         return normalized_score(self.env_id, self.mean)
 
     @property
     def normalized_std(self) -> float | None:
         # The score is affine in R, so its std is the return std times the same scale factor.
+        """The std on the normalised scale, or None for an env without reference returns."""
         lo, hi = normalized_score(self.env_id, 0.0), normalized_score(self.env_id, 1.0)
         return None if lo is None or hi is None else abs(hi - lo) * self.std
 

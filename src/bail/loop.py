@@ -46,12 +46,14 @@ class TrainState:
     leaves: list[np.ndarray]
 
     def tensors(self) -> dict[str, np.ndarray]:
+        """The state as flat named arrays, for a safetensors checkpoint."""
         out = {f"leaf/{i}": np.asarray(v) for i, v in enumerate(self.leaves)}
         out.update(update=np.asarray([self.update], np.int64), key=np.asarray(self.key))
         return out
 
     @classmethod
     def from_tensors(cls, tensors: dict[str, np.ndarray]) -> TrainState:
+        """The state stored by :meth:`tensors`."""
         n = sum(k.startswith("leaf/") for k in tensors)
         return cls(int(tensors["update"][0]), tensors["key"], [tensors[f"leaf/{i}"] for i in range(n)])
 

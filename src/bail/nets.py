@@ -104,6 +104,7 @@ class Policy:
 
     @property
     def obs_dim(self) -> int:
+        """Observation dimension the policy takes."""
         return int(self.obs_mean.shape[0])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -113,6 +114,7 @@ class Policy:
         return centre + half * np.tanh(mlp_numpy(self.layers, x))
 
     def save(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
+        """Write the weights, observation normaliser and action bounds as safetensors (no pickle)."""
         tensors = flatten_params({"policy": self.layers})
         tensors.update(obs_mean=self.obs_mean, obs_std=self.obs_std,
                        act_low=self.act_low, act_high=self.act_high)
@@ -120,6 +122,7 @@ class Policy:
 
     @classmethod
     def load(cls, path: str | Path) -> Policy:
+        """The policy saved by :meth:`save`; raises CheckpointError for a damaged or foreign file."""
         tensors, _ = load_tensors(path)
         try:
             nets = unflatten_params({k: v for k, v in tensors.items() if "/" in k})

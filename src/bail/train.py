@@ -151,6 +151,9 @@ def _read_rows(path: Path, upto: int) -> list[dict]:
 
 @dataclass
 class RunResult:
+    """What a training run returns: its directory, configuration, metrics rows, the number of
+    pairs it learned from and the policy."""
+
     out: Path
     config: TrainConfig
     metrics: list[dict]  # the rows of metrics.csv

@@ -97,6 +97,8 @@ class ReplayBuffer:
 
 
 class DDPGState(NamedTuple):
+    """DDPG's training state: networks, targets and Adam states (the arrays a collection checkpoints)."""
+
     actor: Params
     critic: Params
     actor_target: Params

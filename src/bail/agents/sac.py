@@ -50,6 +50,8 @@ class SACConfig:
 
 
 class SACState(NamedTuple):
+    """SAC's training state: actor, twin critics and their targets, log α, Adam states."""
+
     actor: Params
     critic: Critics
     critic_target: Critics

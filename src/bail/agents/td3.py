@@ -69,6 +69,8 @@ def twin_critic_loss(critic: Critics, obs: jax.Array, act: jax.Array, target: ja
 # --- TD3 ------------------------------------------------------------------------------------------
 
 class TD3State(NamedTuple):
+    """TD3's training state: actor, twin critics, their targets and Adam states."""
+
     actor: Params
     critic: Critics
     actor_target: Params

@@ -91,6 +91,8 @@ class BCQConfig:
 
 
 class BCQState(NamedTuple):
+    """BCQ's training state: VAE, perturbation model, twin critics, their targets and Adam states."""
+
     vae: dict[str, Params]  # {"encoder": (s, a) → (μ, log σ), "decoder": (s, z) → a}
     actor: Params  # perturbation model ξ_φ
     critic: Params  # twin critics Q_θ1, Q_θ2, parameters stacked on a leading axis of size 2
@@ -284,14 +286,17 @@ class BCQPolicy:
 
     @property
     def act_dim(self) -> int:
+        """Action dimension, from the stored bounds."""
         return self.act_low.shape[0]
 
     @property
     def obs_dim(self) -> int:
+        """Observation dimension: the perturbation model's input less the action."""
         return self.actor[0]["w"].shape[0] - self.act_dim
 
     @property
     def latent_dim(self) -> int:
+        """The VAE's latent dimension: the decoder's input less the observation."""
         return self.decoder[0]["w"].shape[0] - self.obs_dim
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ class Batch:
 
     @property
     def env_id(self) -> str | None:
+        """The Gymnasium env id stored with the batch, or None."""
         return self.attrs.get("env_id")
 
     def episode_ends(self) -> np.ndarray:

@@ -223,6 +223,7 @@ def _padded(a: np.ndarray) -> np.ndarray:
 
 
 def bail_version() -> str:
+    """bail's version, the default author of an exported dataset."""
     from bail import __version__
 
     return __version__

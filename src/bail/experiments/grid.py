@@ -102,6 +102,7 @@ class CollectCell:
 
     @property
     def label(self) -> str:
+        """The cell's name in the sweep log."""
         return f"collect {self.batch}"
 
 
@@ -118,11 +119,14 @@ class TrainCell:
 
     @property
     def label(self) -> str:
+        """The cell's name in the sweep log."""
         return f"train {self.batch}/{self.variant}/s{self.seed}"
 
 
 @dataclass(frozen=True)
 class Sweep:
+    """A parsed sweep: its specification, collection cells, training cells and each batch's dataset."""
+
     name: str
     spec: dict[str, Any]  # the TOML contents, as stored in sweep.json
     collect: tuple[CollectCell, ...]

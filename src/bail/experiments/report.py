@@ -36,6 +36,8 @@ LABELS = {"bail": "BAIL", "bail-td": "BAIL-TD", "bc": "BC", "bcq": "BCQ", "highe
 
 @dataclass
 class Run:
+    """One finished, evaluated training run of a sweep, as the report reads it."""
+
     batch: str
     algo: str  # the sweep's variant name
     seed: int

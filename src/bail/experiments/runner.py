@@ -48,12 +48,15 @@ def _schedule(sweep: Sweep) -> Callable[[CollectCell | TrainCell], tuple]:
 
 @dataclass
 class SweepSummary:
+    """What one `run_sweep` call did."""
+
     ran: int  # cells run by this call
     skipped: int  # cells already finished before it
     failed: list[tuple[str, str]]  # (cell label, error) of the cells that failed or could not start
 
 
 def batch_info_path(out: Path, batch: str) -> Path:
+    """Where a sweep stores a batch's attributes: ``<out>/batches/<batch>.json``."""
     return out / "batches" / f"{batch}.json"
 
 
