@@ -64,7 +64,7 @@ def main() -> None:
         direct = top_k(np.nan_to_num(G / Vc, nan=-np.inf), cfg.fraction)
     k = int(ours.sum())
     print(f"{env_id}: {len(G)} transitions, returns {G.min():.1f} .. {G.max():.1f}; "
-          f"envelope best epoch {env.best_epoch} of {len(env.history)}")
+          f"envelope best at update {env.best_update} of {env.history[-1]['updates']}")
     print(f"clipping value C = {C:.3f} (earlier block rule: {C_old:.3f}; max V {V.max():.3f}, W = {W})")
     print(f"points with min(V, C) <= 0: {int(np.sum(Vc <= 0))} of {len(G)}; selected: {k}")
     print(f"selected pairs that differ from the shift rule: {int(np.sum(ours & ~shifted))} of {k}")
