@@ -246,19 +246,27 @@ def _sort_rounds(n: int) -> int:
     return int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
 
 
+def _round_keys(key: jax.Array, n: int) -> jax.Array:
+    """The random sort keys ``jax.random.permutation(key, n)`` draws, one row per round:
+    ``key, sub = split(key)``, then 32 random bits per item from ``sub``; shape (rounds, n)."""
+    def sort_round(key, _):
+        key, bits_key = jax.random.split(key)
+        return key, jax.random.bits(bits_key, (n,), jnp.uint32)
+    return jax.lax.scan(sort_round, key, None, length=_sort_rounds(n))[1]
+
+
+_round_keys_jit = jax.jit(_round_keys, static_argnums=1)
+
+
 @partial(jax.jit, static_argnames=("epochs", "n"))
 def _shuffle_keys(key: jax.Array, epochs: int, n: int) -> tuple[jax.Array, jax.Array]:
-    """The random sort keys of ``epochs`` successive shuffles of n items, each drawn as the fit
-    draws it — ``key, sub = split(key)``, then :func:`permutation`'s rounds on ``sub`` — in one
-    dispatch (one per epoch cost milliseconds on small batches). Returns the next key and the
-    keys, shape (epochs, rounds, n) uint32."""
+    """The sort keys of ``epochs`` successive shuffles of n items, each drawn as the fit draws it —
+    ``key, sub = split(key)``, then :func:`permutation`'s rounds on ``sub`` — in one dispatch (one
+    per epoch cost milliseconds on small batches). Returns the next key and the keys, shape
+    (epochs, rounds, n) uint32."""
     def epoch(key, _):
         key, sub = jax.random.split(key)
-
-        def sort_round(sub, _):
-            sub, bits_key = jax.random.split(sub)
-            return sub, jax.random.bits(bits_key, (n,), jnp.uint32)
-        return key, jax.lax.scan(sort_round, sub, None, length=_sort_rounds(n))[1]
+        return key, _round_keys(sub, n)
     return jax.lax.scan(epoch, key, None, length=epochs)
 
 
@@ -276,12 +284,9 @@ def permutation(key: jax.Array, n: int) -> np.ndarray:
     JAX shuffles ``arange(n)`` by stable sorts on fresh random 32-bit keys, ⌈3 ln n / ln(2³² − 1)⌉
     times. On 800 k training samples XLA:CPU's two sorts took about 40 % of an envelope epoch
     (``bench/xla_profile.py``); NumPy's stable argsort of the same keys is several times faster.
+    The fit uses it through :func:`_shuffle_keys`, several epochs at a time.
     """
-    x = np.arange(n, dtype=np.int32)
-    for _ in range(_sort_rounds(n)):
-        key, sub = jax.random.split(key)
-        x = x[np.argsort(np.asarray(jax.random.bits(sub, (n,), jnp.uint32)), kind="stable")]
-    return x
+    return _permute(np.asarray(_round_keys_jit(key, n)))
 
 
 # Module-level jitted steps with the config static: repeated fits of same-shaped data reuse the
