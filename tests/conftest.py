@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from bail.cli import main
 from bail.data import Batch, save_batch
 
 
@@ -48,3 +49,21 @@ def fast_envelope():
     data stay fast (the default budget is 40 000 updates, at least 4 000 before it can stop)."""
     return ["--selection.envelope.hidden", "32", "32", "--selection.envelope.max-updates", "60",
             "--selection.envelope.patience-updates", "40", "--selection.envelope.val-every", "20"]
+
+
+def run_ok(argv, capsys):
+    """Run the bail command; it must succeed. Returns its stdout."""
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    return out
+
+
+def run_user_error(argv, capsys):
+    """Run the bail command; it must refuse with exit 2 and one line, no traceback. Returns stderr."""
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and err.startswith("bail: error:"), err
+    assert "Traceback" not in err
+    return err

@@ -10,7 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import hopper_like_batch
+from conftest import hopper_like_batch, run_ok, run_user_error
 from safetensors import safe_open
 
 import bail.train
@@ -18,22 +18,6 @@ from bail.cli import main
 from bail.nets import Policy
 
 FAST = ["--updates", "200", "--eval-every", "100", "--episodes", "2", "--quiet"]
-
-
-def run_ok(argv, capsys):
-    rc = main(argv)
-    out, err = capsys.readouterr()
-    assert rc == 0, err
-    return out
-
-
-def run_user_error(argv, capsys):
-    rc = main(argv)
-    out, err = capsys.readouterr()
-    assert rc == 2
-    assert len(err.strip().splitlines()) == 1 and err.startswith("bail: error:"), err
-    assert "Traceback" not in err
-    return err
 
 
 def test_train_evaluate_envelope(tiny_h5, tmp_path, capsys):

@@ -11,7 +11,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-from conftest import hopper_like_batch
+from conftest import hopper_like_batch, run_ok, run_user_error
 
 from bail.algos.bail import SelectionConfig
 from bail.algos.bcq import BCQConfig
@@ -28,21 +28,6 @@ from bail.train import TrainConfig
 
 FAST = ["--updates", "40", "--eval-every", "20", "--episodes", "1", "--quiet"]
 CONFIGS = (TrainConfig, SelectionConfig, EnvelopeConfig, BCConfig, BCQConfig, ProgressiveConfig, CollectConfig)
-
-
-def run_ok(argv, capsys):
-    rc = main(argv)
-    out, err = capsys.readouterr()
-    assert rc == 0, err
-    return out
-
-
-def run_user_error(argv, capsys):
-    rc = main(argv)
-    out, err = capsys.readouterr()
-    assert rc == 2
-    assert len(err.strip().splitlines()) == 1 and err.startswith("bail: error:"), err
-    return err
 
 
 def subcommands(parser):

@@ -5,9 +5,9 @@ import json
 import h5py
 import numpy as np
 import pytest
-from conftest import closeness, hopper_like_batch
+from conftest import closeness, hopper_like_batch, run_ok, run_user_error
 from safetensors.numpy import load_file
-from test_cli import FAST, run_ok, run_user_error
+from test_cli import FAST
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 

@@ -6,8 +6,8 @@ import math
 import jax
 import numpy as np
 import pytest
-from conftest import closeness
-from test_cli import FAST, run_ok, run_user_error
+from conftest import closeness, run_ok, run_user_error
+from test_cli import FAST
 
 from bail.algos.bail import SelectionConfig, pair_weights
 from bail.errors import ConfigError

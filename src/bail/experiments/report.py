@@ -46,21 +46,31 @@ class Run:
     returns: np.ndarray  # (evaluations,) mean return of each evaluation
 
 
+def read_evaluations(run_dir: Path) -> tuple[dict, np.ndarray, np.ndarray]:
+    """A run directory's ``config.json`` and the updates and mean returns of its evaluated rows
+    of ``metrics.csv``; ConfigError for a directory that is not a readable run."""
+    try:
+        config = json.loads((run_dir / "config.json").read_text())
+        with open(run_dir / "metrics.csv", newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
+        return (config, np.array([int(r["update"]) for r in rows], np.int64),
+                np.array([float(r["return_mean"]) for r in rows]))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{run_dir}: not a readable run directory ({type(e).__name__}: {e})") from None
+
+
 def read_runs(exp: Path) -> list[Run]:
     """The finished, evaluated runs under ``exp/runs/<batch>/<algo>/s<seed>``, sorted."""
     runs = []
     for metrics in sorted(exp.glob("runs/*/*/s*/metrics.csv")):
         run_dir = metrics.parent
+        config, updates, returns = read_evaluations(run_dir)
         try:
-            config = json.loads((run_dir / "config.json").read_text())
-            with open(metrics, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
-            if not rows or int(rows[-1]["update"]) < int(config["updates"]):
+            if not len(updates) or updates[-1] < int(config["updates"]):
                 continue
             runs.append(Run(run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]),
-                            config["resolved_env_id"], np.array([int(r["update"]) for r in rows]),
-                            np.array([float(r["return_mean"]) for r in rows])))
-        except (OSError, ValueError, KeyError, TypeError) as e:
+                            config["resolved_env_id"], updates, returns))
+        except (ValueError, KeyError, TypeError) as e:
             raise ConfigError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
     return runs
 
@@ -227,18 +237,13 @@ def plot_runs(run_dirs: list[str | Path], path: str | Path) -> Path:
     that is not a run or has no evaluation yet."""
     groups: dict[str, list[tuple[Path, dict, np.ndarray, np.ndarray]]] = {}
     for d in map(Path, run_dirs):
-        try:
-            config = json.loads((d / "config.json").read_text())
-            with open(d / "metrics.csv", newline="") as f:
-                rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
-            algo = config["algo"]
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise ConfigError(f"{d}: not a readable run directory ({type(e).__name__}: {e})") from None
-        if not rows:
+        config, updates, returns = read_evaluations(d)
+        if not isinstance(config, dict) or "algo" not in config:
+            raise ConfigError(f"{d}: not a readable run directory (config.json names no algo)")
+        if not len(updates):
             raise ConfigError(f"{d}: no evaluated updates to plot yet")
         key = json.dumps({k: v for k, v in config.items() if k not in ("seed", "bail_version")}, sort_keys=True)
-        groups.setdefault(key, []).append((d, config, np.array([int(r["update"]) for r in rows]),
-                                           np.array([float(r["return_mean"]) for r in rows])))
+        groups.setdefault(key, []).append((d, config, updates, returns))
     curves, envs = {}, set()
     for group in groups.values():
         d, config, updates, _ = group[0]
