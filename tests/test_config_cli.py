@@ -139,11 +139,31 @@ def test_toml_settings_reach_config_json_and_options_override_them(tiny_h5, tmp_
     ("updates = 1.5", "updates must be an integer, got 1.5"),
     ("[bc]\nhidden = [400, 'x']", "bc.hidden must be a list of integers"),
     ("updates = ", "not a valid TOML file"),
+    ("updates = -5", "updates must be positive, got -5"),
+    ("[selection.envelope]\nholdout = 1.0", "selection.envelope.holdout must be in (0, 1), got 1.0"),
+    ("[bcq]\nlog_std_min = 20.0", "bcq.log_std_min must be below log_std_max"),
 ])
 def test_bad_toml_is_one_line_naming_the_key(tmp_path, capsys, toml, message):
     (tmp_path / "run.toml").write_text(toml)
     err = run_user_error(["train", "--config", str(tmp_path / "run.toml"), "--out", str(tmp_path / "r")], capsys)
     assert message in err and "run.toml" in err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--bc.batch-size", "0", "bc.batch_size must be positive, got 0"),
+    ("--selection.envelope.hidden", "0", "selection.envelope.hidden must be positive, got 0"),
+    ("--selection.gamma", "1.5", "selection.gamma must be in (0, 1], got 1.5"),
+    ("--bc.lr", "-1", "bc.lr must be positive, got -1.0"),
+    ("--selection.envelope.lr", "nan", "selection.envelope.lr must be positive, got nan"),
+    ("--selection.envelope.weight-decay", "-0.1", "weight_decay must be non-negative"),
+    ("--bcq.tau", "0", "bcq.tau must be in (0, 1], got 0.0"),
+    ("--progressive.anneal-updates", "-1", "progressive.anneal_updates must be non-negative"),
+    ("--seed", "-1", "seed must be non-negative, got -1"),
+])
+def test_values_out_of_range_are_one_line(tmp_path, capsys, option, value, message):
+    err = run_user_error(["train", "--out", str(tmp_path / "r"), option, value], capsys)
+    assert message in err
     assert not (tmp_path / "r").exists()
 
 
@@ -267,6 +287,17 @@ def test_info_describes_a_batch(tmp_path, capsys):
     assert d["episode_length"]["min"] == 100 and d["collection"]["seed"] == 3
     assert "final policy:" in run_ok(["info", "shipped"], capsys)
     run_user_error(["info", str(tmp_path / "missing.h5")], capsys)
+
+
+def test_a_reader_that_stops_early_gets_no_traceback():
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "bail", "info", "shipped", "--json"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # as `bail info | head -0` would, before bail has written anything
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 1
+    assert err == ""
 
 
 def test_export_refuses_an_existing_id_and_stores_author_description_float32(tmp_path, capsys, monkeypatch):

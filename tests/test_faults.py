@@ -1,10 +1,16 @@
 """Faults: runs stopped at every stage resume to the uninterrupted result, a full disk fails in
 one line and leaves the previous files intact, written files have the usual mode, a sweep
-directory is used by one sweep at a time, and a Ray cell whose worker dies is retried."""
+directory is used by one sweep at a time, and a cell whose worker dies (local pool or Ray) is
+retried."""
 
 import errno
 import os
+import signal
 import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,7 +216,7 @@ def test_ray_cell_whose_worker_dies_is_retried_and_resumes(data, tmp_path, monke
         summary = run_sweep(sweep, out, backend="ray", workers=2, log=lambda _: None)
         # a worker that dies on every try: the cell fails, the sweep itself does not
         monkeypatch.setattr(runner, "run_cell", always_dies)
-        monkeypatch.setattr(runner, "RAY_RETRIES", 0)
+        monkeypatch.setattr(runner, "RETRIES", 0)
         lost = run_sweep(sweep_from_spec(sweep_spec(dataset), tmp_path / "d"), tmp_path / "d", backend="ray",
                          log=lambda _: None)
     finally:
@@ -220,3 +226,46 @@ def test_ray_cell_whose_worker_dies_is_retried_and_resumes(data, tmp_path, monke
     cell = next(c for c in sweep.train if c.config.algo == "bail")
     assert (cell.out / "metrics.csv").read_bytes() == (ref / "metrics.csv").read_bytes()
     assert lost.ran == 1 and "WorkerCrashedError" in lost.failed[0][1]
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """The spawned pool workers among the children of process ``pid`` (not its resource tracker)."""
+    workers = []
+    for stat_file in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat_file.read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (stat_file.parent / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue  # the process ended meanwhile
+        if ppid == pid and b"spawn_main" in cmdline:
+            workers.append(int(stat_file.parent.name))
+    return workers
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
+def test_local_pool_cell_whose_worker_is_killed_is_resubmitted_and_resumes(data, tmp_path):
+    dataset, _ = data
+    toml = tmp_path / "s.toml"
+    toml.write_text(f'name = "t"\nseeds = [0, 1]\nalgos = ["bail"]\n[train]\nupdates = 40\neval_every = 20\n'
+                    f'eval_episodes = 1\n[[batches]]\nenv = "Hopper-v5"\ndataset = "{dataset}"\nname = "tiny"\n')
+
+    def sweep(out):
+        return subprocess.Popen([sys.executable, "-m", "bail.cli", "sweep", "--config", str(toml), "--out", str(out),
+                                 "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    ref = sweep(tmp_path / "ref")  # pinned workers, as the killed sweep's: the same arithmetic
+    assert ref.wait(timeout=600) == 0
+    proc = sweep(tmp_path / "p")
+    started = tmp_path / "p" / "runs" / "tiny" / "bail" / "s0" / "config.json"  # written once its batch is loaded
+    deadline = time.time() + 300
+    while not started.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    for pid in _pool_workers(proc.pid):  # both workers, each with its cell in flight
+        os.kill(pid, signal.SIGKILL)
+    log, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 0, log
+    assert "a worker process died: restarting the pool and resubmitting 2 cell(s)" in log
+    assert "FAILED" not in log
+    for seed in (0, 1):
+        run, uninterrupted = (d / "runs" / "tiny" / "bail" / f"s{seed}" for d in (tmp_path / "p", tmp_path / "ref"))
+        assert (run / "metrics.csv").read_bytes() == (uninterrupted / "metrics.csv").read_bytes()

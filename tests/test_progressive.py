@@ -132,10 +132,9 @@ def test_resume_from_saved_state_is_bitwise_identical():
     assert int(states[30].leaves[-1].reshape(())) == 30  # the annealing counter is part of the state
 
 
-@pytest.mark.parametrize("fraction, config", [(0.0, ProgressiveConfig()), (1.5, ProgressiveConfig()),
-                                              (0.25, ProgressiveConfig(minibatch=0)),
-                                              (0.25, ProgressiveConfig(anneal_updates=-1))])
-def test_invalid_options_are_rejected(fraction, config):
+@pytest.mark.parametrize("fraction, options", [(0.0, {}), (1.5, {}), (0.25, {"minibatch": 0}),
+                                               (0.25, {"anneal_updates": -1})])
+def test_invalid_options_are_rejected(fraction, options):
     s, actions, G, _ = toy_problem(2, m=10)
     with pytest.raises(ConfigError):
-        progressive_program(s, actions, G, -np.ones(1), np.ones(1), fraction, config)
+        progressive_program(s, actions, G, -np.ones(1), np.ones(1), fraction, ProgressiveConfig(**options))

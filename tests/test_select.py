@@ -77,6 +77,8 @@ def test_select_weighted_and_minari(tiny_h5, tmp_path, capsys, monkeypatch, fast
     assert settings["effective_fraction"] == pytest.approx(0.3, rel=1e-6)
     # Kish's effective size of the stored weights, by hand, as a fraction of the source batch
     assert w.sum() ** 2 / (w ** 2).sum() / 3000 == pytest.approx(0.3, rel=1e-6)
+    with pytest.warns(UserWarning, match="trains on them without their weights"):
+        run_ok(["train", "--dataset", str(sel), "--algo", "bc", "--out", str(tmp_path / "wbc"), *FAST], capsys)
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     run_ok(["select", *fast_envelope, "--dataset", str(tiny_h5), "--algo", "bail-weighted", "--weight-fraction", "0.3",
             "--minari", "test/sel-v0", "--quiet"], capsys)

@@ -550,6 +550,10 @@ def main(argv: list[str] | None = None) -> int:
     warnings.formatwarning = lambda msg, *_args, **_kw: f"bail: warning: {msg}\n"
     try:
         args.func(args)
+        sys.stdout.flush()  # here, so that a closed pipe is caught below and not at exit
+    except BrokenPipeError:  # the reader stopped early (bail info | head): quietly, as the docs of signal advise
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except BailError as e:
         print(f"bail: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
         return 2

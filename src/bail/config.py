@@ -153,6 +153,20 @@ def check_value(path: str, tp: Any, value: Any, where: str = "") -> Any:
     return out
 
 
+def check_ranges(config: Any, prefix: str = "", positive: tuple[str, ...] = (), nonnegative: tuple[str, ...] = (),
+                 unit: tuple[str, ...] = ()) -> None:
+    """Raise ConfigError naming the first field of ``config`` outside its range: ``positive``
+    (> 0, every entry of a tuple), ``nonnegative`` (≥ 0) or ``unit`` (in (0, 1]). None passes: it
+    stands for a value derived elsewhere. NaN fails every range."""
+    rules = ((positive, lambda x: x > 0, "positive"), (nonnegative, lambda x: x >= 0, "non-negative"),
+             (unit, lambda x: 0 < x <= 1, "in (0, 1]"))
+    for names, ok, what in rules:
+        for name in names:
+            value = getattr(config, name)
+            if not all(x is None or ok(x) for x in (value if isinstance(value, tuple) else (value,))):
+                raise ConfigError(f"{prefix}{name} must be {what}, got {format_default(value)}")
+
+
 def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config",
                     allowed: tuple[str, ...] | None = None, _prefix: str = "") -> Any:
     """``config`` (a dataclass instance) with the values of the nested table ``overrides``.
@@ -187,7 +201,7 @@ def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config
             changes[key] = check_value(f"{_prefix}{key}", tp, value, where)
     try:
         return replace(config, **changes)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, ConfigError) as e:  # ConfigError: a value out of its range
         raise ConfigError(f"{where}: {e}") from None
 
 
@@ -263,6 +277,6 @@ def format_default(value: Any) -> str:
     return str(value)
 
 
-__all__ = ["ConfigField", "apply_overrides", "strip_optional", "changed_fields", "check_value", "config_fields",
-           "field_docs", "format_default", "get_path", "merge", "nest", "read_table_file",
+__all__ = ["ConfigField", "apply_overrides", "strip_optional", "changed_fields", "check_ranges", "check_value",
+           "config_fields", "field_docs", "format_default", "get_path", "merge", "nest", "read_table_file",
            "table_keys", "type_name"]

@@ -13,6 +13,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
+from bail.config import check_ranges
 from bail.errors import ConfigError
 from bail.memory import aligned_empty, release_freed_memory, to_device
 from bail.nets import Params, device_states, init_mlp, mlp, mlp_numpy, to_numpy
@@ -74,6 +75,15 @@ class EnvelopeConfig:
     ensemble: int = 1
     ensemble_rule: str = "mean"
     clip_window: int = 10_000
+
+    def __post_init__(self) -> None:
+        check_ranges(self, "selection.envelope.", nonnegative=("weight_decay",),
+                     positive=("hidden", "K", "lr", "batch_size", "max_updates", "patience_updates", "val_every",
+                               "max_epochs", "patience", "out_scale", "ensemble", "clip_window"))
+        if not 0 < self.holdout < 1:
+            raise ConfigError(f"selection.envelope.holdout must be in (0, 1), got {self.holdout}")
+        if self.ensemble_rule not in ENSEMBLE_RULES:
+            raise ConfigError(f"unknown ensemble rule {self.ensemble_rule!r}; choose from {', '.join(ENSEMBLE_RULES)}")
 
 
 class _Clipped:
@@ -357,12 +367,7 @@ def fit_schedule(cfg: EnvelopeConfig, updates_per_epoch: int) -> tuple[int, int,
     if cfg.max_epochs is not None or cfg.patience is not None:
         epochs = 50 if cfg.max_epochs is None else cfg.max_epochs
         patience = 4 if cfg.patience is None else cfg.patience
-        if epochs < 1 or patience < 1:
-            raise ConfigError(f"max_epochs and patience must be positive, got {epochs} and {patience}")
         return epochs * E, patience * E, 1
-    if cfg.max_updates < 1 or cfg.patience_updates < 1 or cfg.val_every < 1:
-        raise ConfigError("max_updates, patience_updates and val_every must be positive, got "
-                          f"{cfg.max_updates}, {cfg.patience_updates} and {cfg.val_every}")
     return cfg.max_updates, cfg.patience_updates, max(1, cfg.val_every // E)
 
 
@@ -396,10 +401,6 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
         cfg = replace(config or EnvelopeConfig(), **overrides)
     except TypeError as e:
         raise ConfigError(f"unknown envelope option: {e}") from None
-    if not isinstance(cfg.ensemble, int) or cfg.ensemble < 1:
-        raise ConfigError(f"the ensemble needs at least one envelope, got {cfg.ensemble!r}")
-    if cfg.ensemble_rule not in ENSEMBLE_RULES:
-        raise ConfigError(f"unknown ensemble rule {cfg.ensemble_rule!r}; choose from {', '.join(ENSEMBLE_RULES)}")
     return _fit(observations, returns, seed, progress, cfg, list(range(cfg.ensemble)))
 
 

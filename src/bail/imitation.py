@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bail.config import check_ranges
 from bail.loop import OnEval, Program, TrainState, run_program
 from bail.memory import to_device
 from bail.nets import Params, Policy, device_states, init_mlp, mlp, to_numpy
@@ -34,6 +35,9 @@ class BCConfig:
     lr: float = 1e-3
     batch_size: int = 100
     normalize_states: bool = False
+
+    def __post_init__(self) -> None:
+        check_ranges(self, "bc.", positive=("hidden", "lr", "batch_size"))
 
 
 def bc_loss(params: Params, obs: jax.Array, actions: jax.Array, centre: jax.Array, half: jax.Array) -> jax.Array:

@@ -29,6 +29,7 @@ import hashlib
 import io
 import json
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -46,6 +47,7 @@ from bail.algos.bail import (
 )
 from bail.algos.bcq import BCQConfig, BCQPolicy, bcq_program
 from bail.algos.progressive import ProgressiveConfig, progressive_program
+from bail.config import check_ranges
 from bail.data import Batch, load_batch, validate_batch
 from bail.data.batch import KEYS
 from bail.envelope import EnvelopeConfig, envelope_stats
@@ -105,6 +107,9 @@ class TrainConfig:
     bc: BCConfig = field(default_factory=BCConfig)
     bcq: BCQConfig = field(default_factory=BCQConfig)
     progressive: ProgressiveConfig = field(default_factory=ProgressiveConfig)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("updates", "eval_every", "eval_episodes"), nonnegative=("seed",))
 
 
 def config_from_dict(d: dict) -> TrainConfig:
@@ -236,11 +241,14 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         raise ConfigError("give either a batch in memory or config.dataset, not both")
     if config.algo not in ALGOS:
         raise ConfigError(f"unknown algorithm {config.algo!r}; choose from {', '.join(ALGOS)}")
-    if config.updates < 1 or config.eval_every < 1 or config.eval_episodes < 1:
-        raise ConfigError("--updates, --eval-every and --episodes must be positive")
     start = time.perf_counter()
     source_is_memory = batch is not None
     batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions, batch)
+    selected_by = batch.attrs.get("selection")
+    if isinstance(selected_by, dict) and selected_by.get("rule") == "weighted":
+        warnings.warn(f"this batch holds the pairs `bail select --algo {selected_by.get('algo')}` kept; --algo "
+                      f"{config.algo} trains on them without their weights (bail-weighted on the source batch uses "
+                      "them)", stacklevel=2)
     if not resume:  # the dataset has loaded: from here on a stopped run can be resumed
         created = not out.exists()
         write_json(out / "config.json", {**asdict(config), "resolved_env_id": env_id,

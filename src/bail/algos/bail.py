@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bail.config import check_ranges
 from bail.data import Batch
 from bail.envelope import Envelope, EnvelopeConfig, EnvelopeEnsemble, fit_envelope
-from bail.errors import ConfigError
 from bail.memory import release_freed_memory
 from bail.returns import mc_returns
 from bail.selection import (
@@ -60,12 +60,8 @@ class SelectionConfig:
     envelope: EnvelopeConfig = EnvelopeConfig()
 
     def __post_init__(self) -> None:
-        for name in ("fraction", "weight_fraction", "weight_pool"):
-            value = getattr(self, name)
-            if value is not None and not 0 < value <= 1:
-                raise ConfigError(f"selection.{name} must be in (0, 1], got {value}")
-        if self.weight_beta is not None and not self.weight_beta > 0:
-            raise ConfigError(f"selection.weight_beta must be positive, got {self.weight_beta}")
+        check_ranges(self, "selection.", positive=("horizon", "weight_beta"),
+                     unit=("fraction", "gamma", "td_x", "weight_fraction", "weight_pool"))
 
 
 @dataclass
@@ -98,13 +94,7 @@ def pair_weights(score: np.ndarray, cfg: SelectionConfig) -> tuple[np.ndarray, f
     with β = ``weight_beta`` or else the β at which their effective fraction of the whole batch
     is ``weight_fraction`` (default p): :func:`bail.selection.beta_for_fraction`.
     """
-    if cfg.weight_beta is not None and not cfg.weight_beta > 0:
-        raise ConfigError(f"--weight-beta must be positive, got {cfg.weight_beta}")
-    if not 0.0 < cfg.weight_pool <= 1.0:
-        raise ConfigError(f"weight_pool must be in (0, 1], got {cfg.weight_pool}")
     target = cfg.fraction if cfg.weight_fraction is None else cfg.weight_fraction
-    if not 0.0 < target <= 1.0:
-        raise ConfigError(f"--weight-fraction must be in (0, 1], got {target}")
     pool = select("highest", returns=score, fraction=cfg.weight_pool)  # the top ⌈pool·m⌉ by score
     beta = cfg.weight_beta if cfg.weight_beta is not None else beta_for_fraction(score[pool], target, len(score))
     weights = np.zeros(len(score))

@@ -28,7 +28,8 @@ import numpy as np
 import optax
 
 from bail.agents.ddpg import soft_update
-from bail.errors import CheckpointError
+from bail.config import check_ranges
+from bail.errors import CheckpointError, ConfigError
 from bail.loop import Program
 from bail.memory import to_device
 from bail.nets import (
@@ -88,6 +89,15 @@ class BCQConfig:
     vae_lr: float = 1e-3
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
+
+    def __post_init__(self) -> None:
+        check_ranges(self, "bcq.", nonnegative=("phi", "kl_weight"), unit=("lmbda", "gamma", "tau"),
+                     positive=("vae_hidden", "latent_dim", "latent_clip", "actor_hidden", "critic_hidden",
+                               "target_candidates", "select_candidates", "batch_size", "vae_lr", "actor_lr",
+                               "critic_lr"))
+        if not self.log_std_min < self.log_std_max:
+            raise ConfigError(f"bcq.log_std_min must be below log_std_max, got {self.log_std_min} and "
+                              f"{self.log_std_max}")
 
 
 class BCQState(NamedTuple):

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bail.config import check_ranges
 from bail.envelope import (
     EnvelopeConfig,
     envelope_loss,
@@ -55,6 +56,9 @@ class ProgressiveConfig:
 
     minibatch: int = 1000
     anneal_updates: int = 0
+
+    def __post_init__(self) -> None:
+        check_ranges(self, "progressive.", positive=("minibatch",), nonnegative=("anneal_updates",))
 
 
 class ProgressiveState(NamedTuple):
@@ -117,8 +121,6 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
     """
     if not 0.0 < fraction <= 1.0:
         raise ConfigError(f"progressive fraction must be in (0, 1], got {fraction}")
-    if config.minibatch < 1 or config.anneal_updates < 0:
-        raise ConfigError("progressive minibatch must be positive and anneal_updates non-negative")
     obs = np.asarray(observations, np.float32)
     if not len(obs) == len(actions) == len(returns) or len(obs) == 0:
         raise ConfigError(f"need as many actions and returns as observations (at least one), got "

@@ -13,6 +13,7 @@ import multiprocessing
 import os
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,7 @@ from bail.files import json_default, one_line, write_json
 
 BACKENDS = ("local", "ray")
 LOCK_FILE = "sweep.lock"  # held by the sweep running in a directory
-RAY_RETRIES = 3  # runs of a Ray task whose worker process died, after the first
+RETRIES = 3  # runs of a cell whose worker process died (local pool or Ray), after the first
 # Rough cost of a training cell relative to a BC-based one (one core: a BCQ update takes about
 # 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations).
 UPDATE_COST = {"bcq": 20.0, "progressive": 5.0}
@@ -160,25 +161,58 @@ class _Inline:
 
 
 class _Pool:
-    """N spawned worker processes, each pinned to its own core (fork deadlocks under JAX)."""
+    """N spawned worker processes, each pinned to its own core (fork deadlocks under JAX).
 
-    def __init__(self, workers: int):
+    A worker process that dies (killed, out of memory) breaks the whole process pool and every
+    cell in flight with it: the pool is started anew and those cells are submitted again, up to
+    RETRIES times each, resuming from their checkpoints; a cell that still fails is reported as
+    failed, like any other.
+    """
+
+    def __init__(self, workers: int, log: Callable[[str], None]):
+        self.slots = workers
+        self.log = log
+        self.futures: dict[Future, CollectCell | TrainCell] = {}  # future → its cell
+        self.tries: dict[str, int] = {}  # cell label → runs lost to a dead worker
+        self.lost: list[tuple[CollectCell | TrainCell, tuple]] = []  # cells out of retries, reported one by one
+        self._start()
+
+    def _start(self) -> None:
         ctx = multiprocessing.get_context("spawn")
         cores = ctx.Queue()
         available = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
-        for i in range(workers):
+        for i in range(self.slots):
             cores.put(available[i % len(available)])
-        self.slots = workers
-        self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=pin_to_core, initargs=(cores,))
-        self.futures: dict[Future, object] = {}  # future → its cell
+        self.pool = ProcessPoolExecutor(self.slots, mp_context=ctx, initializer=pin_to_core, initargs=(cores,))
 
     def submit(self, cell):
         self.futures[self.pool.submit(run_cell, cell)] = cell
 
     def wait_one(self):
-        done, _ = wait(self.futures, return_when=FIRST_COMPLETED)
-        future = next(iter(done))
-        return self.futures.pop(future), future.result()
+        while not self.lost:
+            done, _ = wait(self.futures, return_when=FIRST_COMPLETED)
+            future = next(iter(done))
+            try:
+                result = future.result()
+            except BrokenProcessPool:
+                self._restart()
+                continue
+            return self.futures.pop(future), result
+        return self.lost.pop(0)
+
+    def _restart(self) -> None:
+        """Start a new pool and resubmit the cells the broken one held."""
+        cells = list(self.futures.values())
+        self.log(f"a worker process died: restarting the pool and resubmitting {len(cells)} cell(s)")
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.futures = {}
+        self._start()
+        for cell in cells:
+            tries = self.tries[cell.label] = self.tries.get(cell.label, 0) + 1
+            if tries > RETRIES:
+                self.lost.append((cell, (False, f"its worker process died {tries} times", 0.0)))
+            else:
+                self.submit(cell)
 
     def close(self):
         self.pool.shutdown(cancel_futures=True)
@@ -188,7 +222,7 @@ class _Ray:
     """One Ray task per cell on the cluster at ``address`` (None starts a local Ray instance).
 
     A task whose worker process dies (killed, out of memory, its node lost) is run again, up to
-    RAY_RETRIES times, and resumes from the checkpoint its cell left; a cell that still fails is
+    RETRIES times, and resumes from the checkpoint its cell left; a cell that still fails is
     reported as failed, like any other.
     """
 
@@ -206,7 +240,7 @@ class _Ray:
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
             except (ConnectionError, RuntimeError, ValueError) as e:
                 raise ConfigError(f"cannot connect to the Ray cluster at {address}: {e}") from None
-        self.task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_cell)
+        self.task = ray.remote(num_cpus=1, max_retries=RETRIES)(run_cell)
         self.refs: dict[Any, object] = {}  # Ray object ref → its cell
 
     def submit(self, cell):
@@ -273,7 +307,7 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     if backend == "ray":
         executor = _Ray(address, workers)
     else:
-        executor = _Inline() if workers == 1 else _Pool(workers)
+        executor = _Inline() if workers == 1 else _Pool(workers, log)
     ran, failed, in_flight = 0, [], 0
     try:
         while ready or in_flight:
