@@ -45,6 +45,13 @@ def test_grid_expands_batches_algos_and_seeds(tmp_path):
     assert all(t.needs == t.batch for t in sweep.train if t.batch.startswith("Hopper"))
 
 
+def test_dataset_paths_may_start_with_the_home_directory(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    sweep = sweep_from_spec(spec("~/study/batches/b.h5", algos=("bc",)), tmp_path)
+    assert sweep.train[0].config.dataset == str(tmp_path / "home" / "study" / "batches" / "b.h5")
+    assert sweep_from_spec(spec("minari:x/y-v0", algos=("bc",)), tmp_path).train[0].config.dataset == "minari:x/y-v0"
+
+
 def test_a_variant_may_have_its_own_seeds(tmp_path):
     s = {"seeds": [0, 1, 2], "algos": ["bail", "bcq"], "variants": {"bcq": {"algo": "bcq", "seeds": [7]}},
          "batches": [{"env": "Hopper-v5", "dataset": "shipped", "name": "h"}]}
@@ -194,14 +201,14 @@ def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
     assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
 
 
-@pytest.mark.parametrize("name", ["paper", "paper_cpu", "quick", "low_noise"])
+@pytest.mark.parametrize("name", ["paper", "paper_cpu", "quick", "low_noise", "beyond"])
 def test_shipped_experiment_configs_parse(name, tmp_path):
     from pathlib import Path
 
     from bail.experiments.grid import read_sweep
     sweep = read_sweep(Path(__file__).parent.parent / "experiments" / f"{name}.toml", tmp_path)
     assert sweep.name == name and sweep.train
-    assert {t.variant for t in sweep.train} >= {"bail", "bc", "bcq"}
+    assert {t.variant for t in sweep.train} >= {"bail", "bc", "bcq" if name != "beyond" else "ens-min"}
 
 
 def test_bad_inputs_to_sweep_and_report_fail_in_one_line_and_write_nothing(tmp_path, capsys):

@@ -32,7 +32,8 @@ Example (``experiments/quick.toml``)::
 
     [[batches]]                                   # an existing file ("shipped" = the packaged batch)
     env = "Hopper-v5"                             # or minari:<id>; paths are relative to the
-    dataset = "shipped"                           # working directory, like bail train --dataset
+    dataset = "shipped"                           # working directory, like bail train --dataset;
+                                                  # ~ is the home directory
 """
 
 from __future__ import annotations
@@ -230,7 +231,11 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
             if any(k in b for k in ("agent", "noise", "steps", "seeds", "start_steps")):
                 raise ConfigError(f"[[batches]] #{i + 1}: a dataset entry takes no collection keys")
             name = _unique(_batch_name(b, None), sources)
-            dataset = str(shipped_batch_path()) if b["dataset"] == "shipped" else str(b["dataset"])
+            dataset = str(b["dataset"])
+            if dataset == "shipped":
+                dataset = str(shipped_batch_path())
+            elif not dataset.startswith("minari:"):
+                dataset = str(Path(dataset).expanduser())  # "~/bail-study/batches/..." as a shell would
             sources[name] = dataset
             entries: list[tuple[str, str, str | None]] = [(name, dataset, None)]  # name, dataset, needs
         else:

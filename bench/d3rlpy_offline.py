@@ -1,0 +1,135 @@
+"""d3rlpy's TD3+BC and IQL on bail's batch files, written as run directories that `bail report` reads.
+
+    ~/d3rlpy-venv/bin/python bench/d3rlpy_offline.py --sweep ~/bail-beyond [--algos td3bc iql] [--seeds 0 1 2]
+
+For every batch of a swept directory (``<sweep>/batches/*.json`` names the batch and its file) and
+every seed, trains d3rlpy's algorithm on the batch file for ``--updates`` gradient steps and
+evaluates the deterministic policy every ``--eval-every`` steps on ``--episodes`` episodes of the
+batch's environment: bail's training protocol. Each run goes to
+``<sweep>/runs/<batch>/d3rlpy-<algo>/s<seed>/`` as ``config.json`` and ``metrics.csv`` (bail's
+columns ``update, return_mean, return_std``), so ``bail report <sweep>`` puts the runs beside
+bail's. A finished run is skipped; an unfinished one starts again (d3rlpy saves its models with
+pickle, which bail never loads).
+
+Hyper-parameters are those of d3rlpy's own reproduction scripts (``reproductions/offline/
+td3_plus_bc.py`` and ``iql.py``), with IQL's cosine schedule spanning ``--updates``; those scripts
+train for 500 k (TD3+BC) and 1 M (IQL) steps, where bail's protocol here is 100 k.
+
+Needs d3rlpy in its own virtual environment (``pip install torch==2.13.0 d3rlpy "gymnasium[mujoco]"
+h5py``); it is not a dependency of bail.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import d3rlpy
+import gymnasium as gym
+import h5py
+import numpy as np
+import torch
+from d3rlpy.logging import NoopAdapterFactory
+
+torch.set_num_threads(1)  # one core per run, as bail's sweep workers
+
+
+def load(path: Path) -> d3rlpy.dataset.MDPDataset:
+    """The D4RL-layout batch as an MDPDataset; a buffer that stops mid-episode ends it there."""
+    with h5py.File(path, "r") as f:
+        obs, act, rew = (np.asarray(f[k], np.float32) for k in ("observations", "actions", "rewards"))
+        terminals = np.asarray(f["terminals"], bool)
+        timeouts = np.asarray(f["timeouts"], bool) if "timeouts" in f else np.zeros(len(rew), bool)
+    timeouts[-1] |= not terminals[-1]
+    return d3rlpy.dataset.MDPDataset(obs, act, rew, terminals.astype(np.float32), timeouts.astype(np.float32))
+
+
+def make(algo: str, updates: int):
+    """The algorithm with d3rlpy's reproduction settings."""
+    scaler = d3rlpy.preprocessing.StandardObservationScaler()
+    if algo == "td3bc":
+        return d3rlpy.algos.TD3PlusBCConfig(
+            actor_learning_rate=3e-4, critic_learning_rate=3e-4, batch_size=256, target_smoothing_sigma=0.2,
+            target_smoothing_clip=0.5, alpha=2.5, update_actor_interval=2, observation_scaler=scaler).create("cpu")
+    if algo == "iql":
+        schedule = d3rlpy.optimizers.CosineAnnealingLRFactory(T_max=updates)
+        return d3rlpy.algos.IQLConfig(
+            actor_learning_rate=3e-4, critic_learning_rate=3e-4, batch_size=256, weight_temp=3.0, max_weight=100.0,
+            expectile=0.7, reward_scaler=d3rlpy.preprocessing.ReturnBasedRewardScaler(multiplier=1000.0),
+            actor_optim_factory=d3rlpy.optimizers.AdamFactory(lr_scheduler_factory=schedule),
+            observation_scaler=scaler).create("cpu")
+    raise SystemExit(f"unknown algorithm {algo!r}")
+
+
+def evaluate(policy, env: gym.Env, episodes: int, seed: int) -> list[float]:
+    """Undiscounted returns of the deterministic policy on ``episodes`` seeded episodes."""
+    returns = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy.predict(obs[None].astype(np.float32))[0])
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return returns
+
+
+def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args, out: Path) -> None:
+    """Train, evaluate and write one run directory."""
+    d3rlpy.seed(seed)
+    dataset = load(dataset_path)
+    model = make(algo, args.updates)
+    env = gym.make(env_id)
+    rows, start = [], time.perf_counter()
+    fitter = model.fitter(dataset, n_steps=args.updates, n_steps_per_epoch=args.eval_every, show_progress=False,
+                          logger_adapter=NoopAdapterFactory(), save_interval=10**9)
+    for epoch, _ in fitter:
+        returns = evaluate(model, env, args.episodes, 1_000_000 + 1000 * seed + epoch)
+        rows.append({"update": epoch * args.eval_every, "return_mean": float(np.mean(returns)),
+                     "return_std": float(np.std(returns))})
+        print(f"{batch}/{algo}/s{seed}: update {rows[-1]['update']}: {rows[-1]['return_mean']:.1f}", flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    config = {"algo": f"d3rlpy-{algo}", "seed": seed, "updates": args.updates, "eval_every": args.eval_every,
+              "eval_episodes": args.episodes, "dataset": str(dataset_path), "resolved_env_id": env_id,
+              "d3rlpy": d3rlpy.__version__, "settings": "d3rlpy reproductions/offline", "seconds":
+              time.perf_counter() - start}
+    (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    tmp = out / "metrics.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, ["update", "return_mean", "return_std"])
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(out / "metrics.csv")
+
+
+def main() -> None:
+    """Run every missing (batch, algorithm, seed) of the sweep directory."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sweep", type=Path, required=True)
+    ap.add_argument("--algos", nargs="+", default=["td3bc", "iql"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--batches", nargs="*", help="batch names (default: every batch of the sweep)")
+    ap.add_argument("--updates", type=int, default=100_000)
+    ap.add_argument("--eval-every", type=int, default=5_000)
+    ap.add_argument("--episodes", type=int, default=10)
+    args = ap.parse_args()
+    for info_path in sorted(args.sweep.glob("batches/*.json")):
+        batch = info_path.stem
+        if args.batches and batch not in args.batches:
+            continue
+        info = json.loads(info_path.read_text())
+        dataset_path = Path(info["dataset"])
+        for algo in args.algos:
+            for seed in args.seeds:
+                out = args.sweep / "runs" / batch / f"d3rlpy-{algo}" / f"s{seed}"
+                if (out / "metrics.csv").exists():
+                    continue
+                run(batch, dataset_path, info["env_id"], algo, seed, args, out)
+
+
+if __name__ == "__main__":
+    main()
