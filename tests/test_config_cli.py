@@ -169,7 +169,7 @@ def test_values_out_of_range_are_one_line(tmp_path, capsys, option, value, messa
 
 # --- resume -------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("algo", ["bc", "bail"])
+@pytest.mark.parametrize("algo", ["bc", "bail", "bail-critic"])
 def test_resume_with_more_updates_equals_the_longer_run(tiny_h5, tmp_path, capsys, algo):
     common = ["--dataset", str(tiny_h5), "--algo", algo, "--eval-every", "20", "--episodes", "1", "--quiet",
               "--selection.envelope.max-epochs", "2"]
