@@ -31,7 +31,8 @@ FIGURES = (  # file, what the paper calls it, algorithms compared (drawn when at
 )
 LABELS = {"bail": "BAIL", "bail-td": "BAIL-TD", "bc": "BC", "bcq": "BCQ", "highest": "Highest returns",
           "recent": "Recent data", "progressive": "Progressive BAIL", "no-clip": "BAIL, no clipping",
-          "no-augment": "BAIL, no augmentation"}  # figure legends; other variants keep their names
+          "no-augment": "BAIL, no augmentation", "bail-weighted": "BAIL, weighted imitation",
+          "bail-critic": "BAIL with a critic"}  # figure legends; other variants keep their names
 
 
 @dataclass
