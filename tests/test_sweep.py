@@ -241,3 +241,11 @@ def test_interquartile_mean_and_its_interval():
     assert iqm == 5.0 and 1.0 <= low <= iqm <= high <= 11.0 and low < high
     assert iqm_ci(np.array([1.0, 2.0, 3.0, 100.0]))[0] == 2.5  # mean(2, 3)
     assert iqm_ci(np.array([7.0])) == (7.0, 7.0, 7.0)
+
+
+def test_late_spread_is_the_std_over_the_second_half_of_training():
+    from bail.experiments.report import late_spread
+    updates = np.array([10, 20, 30, 40, 50, 60])
+    # after 30 updates (half of 60): 40, 50, 60 → returns 4, 8, 0: mean 4, std √(32/3)
+    assert late_spread(updates, np.array([100.0, 0.0, 5.0, 4.0, 8.0, 0.0])) == pytest.approx(np.sqrt(32 / 3))
+    assert late_spread(np.array([5]), np.array([3.0])) == 0.0

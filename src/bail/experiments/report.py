@@ -119,6 +119,20 @@ def iqm_ci(finals: np.ndarray, confidence: float = 0.95, resamples: int = 2000) 
     return iqm, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
+def late_spread(updates: np.ndarray, returns: np.ndarray) -> float:
+    """The std (ddof 0) of one run's evaluation returns over the second half of its training (the
+    evaluations after half its updates): how much its policy still swings once it has learned,
+    the paper's "stable over training" (§5) as a number."""
+    return float(np.std(returns[updates > updates[-1] / 2]))
+
+
+def _spread(runs: list[Run]) -> tuple[float, float, int] | None:
+    if not runs:
+        return None
+    spreads = np.array([late_spread(r.updates, r.returns) for r in runs])
+    return float(spreads.mean()), float(spreads.std()), len(spreads)
+
+
 def _cell(stat) -> str:
     return "—" if stat is None else f"{stat[0]:.1f} ± {stat[1]:.1f} ({stat[2]})"
 
@@ -178,6 +192,8 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
         per_batch.append([b, _cell(behaviour and (*behaviour, 1)), *cells])
     iqm_rows = [[env, *(_iqm_cell([r for r in runs if r.env_id == env and r.algo == a]) for a in algos)]
                 for env in envs]
+    spread_rows = [[env, *(_cell(_spread([r for r in runs if r.env_id == env and r.algo == a])) for a in algos)]
+                   for env in envs]
     md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std (ddof 0) over batches and "
           "training seeds, with the number of runs in parentheses; the final behaviour policy is the "
           "mean ± std of its evaluations over the last 10 % of collection, with the number of "
@@ -187,6 +203,9 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
           + "\n## Interquartile mean\n\nIQM of the runs' final returns (the mean of the middle 50 %) "
           "with a 95 % percentile-bootstrap interval over runs (2 000 resamples), and the number of runs.\n\n"
           + _markdown(["Environment", *algos], iqm_rows)
+          + "\n## Stability over training\n\nEach run's std of its evaluation returns over the second half "
+          "of training (the evaluations after half its updates); mean ± std over runs, and the number of runs.\n\n"
+          + _markdown(["Environment", *algos], spread_rows)
           + "\n## Per batch\n\n" + _markdown(["Batch", "Final behaviour", *algos], per_batch))
     write_text(out / "table1.md", md)
     buf = ["env,algorithm,mean,std,n"] + [",".join(str(v) for v in row) for row in csv_rows]
