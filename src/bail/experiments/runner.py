@@ -201,11 +201,13 @@ class _Pool:
         return self.lost.pop(0)
 
     def _restart(self) -> None:
-        """Start a new pool and resubmit the cells the broken one held."""
-        cells = list(self.futures.values())
-        self.log(f"a worker process died: restarting the pool and resubmitting {len(cells)} cell(s)")
+        """Start a new pool and resubmit the cells the broken one lost (not those it had finished)."""
         self.pool.shutdown(wait=True, cancel_futures=True)
-        self.futures = {}
+        finished = {f: c for f, c in self.futures.items()
+                    if not f.cancelled() and not isinstance(f.exception(), BrokenProcessPool)}
+        cells = [c for f, c in self.futures.items() if f not in finished]
+        self.log(f"a worker process died: restarting the pool and resubmitting {len(cells)} cell(s)")
+        self.futures = finished
         self._start()
         for cell in cells:
             tries = self.tries[cell.label] = self.tries.get(cell.label, 0) + 1
