@@ -4,9 +4,10 @@
 
 A behaviour agent improves while it collects, so the last quarter of a 1 M-step buffer holds the
 transitions of its best policies, and "Recent data" (the last p of the buffer, paper §5) imitates
-exactly those. BAIL (eq. 4), BAIL-TD (eq. 5) and Highest returns select by return instead; this
-script selects as ``bail train`` does (``select_pairs`` with the default selection settings, one
-envelope fit per seed) and prints, per rule and seed, the fraction of the selected pairs that lie
+exactly those. BAIL (eq. 4), BAIL-TD (eq. 5), Highest returns and BAIL's two ablations (no
+clipping, no augmentation) select by return instead; this script selects as ``bail train`` does
+(``select_pairs`` with each variant's settings of ``experiments/paper_cpu.toml``, one envelope fit
+per seed) and prints, per rule and seed, the fraction of the selected pairs that lie
 in each quarter of the buffer (and the fraction of the whole batch selected), beside each
 quarter's mean return G (eq. 1, with augmentation).
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +27,12 @@ import numpy as np
 from bail.algos.bail import SelectionConfig, batch_returns, select_pairs
 from bail.data import load_batch
 
-RULES = ("bail", "bail-td", "highest")
+DEFAULT = SelectionConfig()
+RULES = {  # the sweep's variant name → (algorithm, selection settings), as experiments/paper_cpu.toml
+    "bail": ("bail", DEFAULT), "bail-td": ("bail-td", DEFAULT), "highest": ("highest", DEFAULT),
+    "no-clip": ("bail", replace(DEFAULT, envelope=replace(DEFAULT.envelope, clip=False))),
+    "no-augment": ("bail", replace(DEFAULT, augment="none")),
+}
 
 
 def quarter_shares(mask: np.ndarray) -> list[float]:
@@ -42,18 +49,17 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, help="the sweep's runs/ directory, for the C check")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
-    cfg = SelectionConfig()
     lines = ["| batch | rule | seed | C (refit / run) | selected | Q1 | Q2 | Q3 | Q4 (last) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for path in args.batches:
         batch = load_batch(path)
         name = path.stem
-        G = batch_returns(batch, cfg)
+        G = batch_returns(batch, DEFAULT)
         mean_G = [f"G {q.mean():.1f}" for q in np.array_split(G, 4)]
         lines.append(f"| {name} | (mean G of the quarter) | | | | " + " | ".join(mean_G) + " |")
-        for rule in RULES:
+        for rule, (algo, cfg) in RULES.items():
             for seed in args.seeds if rule != "highest" else [0]:
-                sel = select_pairs(batch, rule, cfg, seed=seed)
+                sel = select_pairs(batch, algo, cfg, seed=seed)
                 clip = "–"
                 if sel.envelope is not None:
                     clip = f"{sel.envelope.clip:.1f}"
