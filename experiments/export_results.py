@@ -6,11 +6,13 @@ Copies ``sweep.json``, ``sweep.log``, ``batches/*.json`` and, for every finished
 (``policy.safetensors`` present), ``config.json``, ``metrics.csv``, ``timings.csv``,
 ``envelope.json`` and the ``envelope.png`` of each batch's first BAIL seed — never batches or
 checkpoints — then runs ``bail report`` on the copy, so that its report is made from exactly
-the committed files.
+the committed files, and writes ``wall_times.md``: each finished cell's wall time (the last
+``wall_time_s`` of its ``timings.csv``).
 """
 
 from __future__ import annotations
 
+import csv
 import shutil
 import sys
 from pathlib import Path
@@ -44,8 +46,20 @@ def export(sweep: Path, dest: Path) -> int:
     return cells
 
 
+def wall_times(dest: Path) -> Path:
+    """Write ``dest/wall_times.md``: one row per finished cell, its wall time in seconds."""
+    rows = ["| cell | wall time (s) |", "|---|---|"]
+    for timings in sorted(dest.glob("runs/*/*/s*/timings.csv")):
+        with open(timings, newline="") as f:
+            last = list(csv.DictReader(f))[-1]
+        rows.append(f"| {timings.parent.relative_to(dest / 'runs')} | {float(last['wall_time_s']):.0f} |")
+    path = dest / "wall_times.md"
+    path.write_text("# Wall time of each finished training cell\n\n" + "\n".join(rows) + "\n")
+    return path
+
+
 if __name__ == "__main__":
     source, target = Path(sys.argv[1]).expanduser(), Path(sys.argv[2])
     n = export(source, target)
-    written = report(target) if n else []
+    written = [*report(target), wall_times(target)] if n else []
     print(f"copied {n} finished cells to {target}; report: {len(written)} files")

@@ -243,9 +243,10 @@ def test_interquartile_mean_and_its_interval():
     assert iqm_ci(np.array([7.0])) == (7.0, 7.0, 7.0)
 
 
-def test_late_spread_is_the_std_over_the_second_half_of_training():
-    from bail.experiments.report import late_spread
+def test_second_half_is_the_mean_and_std_after_half_the_updates():
+    from bail.experiments.report import second_half
     updates = np.array([10, 20, 30, 40, 50, 60])
     # after 30 updates (half of 60): 40, 50, 60 → returns 4, 8, 0: mean 4, std √(32/3)
-    assert late_spread(updates, np.array([100.0, 0.0, 5.0, 4.0, 8.0, 0.0])) == pytest.approx(np.sqrt(32 / 3))
-    assert late_spread(np.array([5]), np.array([3.0])) == 0.0
+    mean, std = second_half(updates, np.array([100.0, 0.0, 5.0, 4.0, 8.0, 0.0]))
+    assert mean == pytest.approx(4.0) and std == pytest.approx(np.sqrt(32 / 3))
+    assert second_half(np.array([5]), np.array([3.0])) == (3.0, 0.0)

@@ -119,18 +119,21 @@ def iqm_ci(finals: np.ndarray, confidence: float = 0.95, resamples: int = 2000) 
     return iqm, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def late_spread(updates: np.ndarray, returns: np.ndarray) -> float:
-    """The std (ddof 0) of one run's evaluation returns over the second half of its training (the
-    evaluations after half its updates): how much its policy still swings once it has learned,
-    the paper's "stable over training" (§5) as a number."""
-    return float(np.std(returns[updates > updates[-1] / 2]))
+def second_half(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]:
+    """The mean and std (ddof 0) of one run's evaluation returns over the second half of its
+    training (the evaluations after half its updates). The mean is a steadier figure than the
+    last evaluation alone; the std is how much the policy still swings once it has learned, the
+    paper's "stable over training" (§5) as a number."""
+    late = returns[updates > updates[-1] / 2]
+    return float(np.mean(late)), float(np.std(late))
 
 
-def _spread(runs: list[Run]) -> tuple[float, float, int] | None:
+def _over_runs(runs: list[Run], which: int) -> tuple[float, float, int] | None:
+    """Mean, std and number over runs of ``second_half``'s mean (which = 0) or std (1)."""
     if not runs:
         return None
-    spreads = np.array([late_spread(r.updates, r.returns) for r in runs])
-    return float(spreads.mean()), float(spreads.std()), len(spreads)
+    values = np.array([second_half(r.updates, r.returns)[which] for r in runs])
+    return float(values.mean()), float(values.std()), len(values)
 
 
 def _cell(stat) -> str:
@@ -192,8 +195,8 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
         per_batch.append([b, _cell(behaviour and (*behaviour, 1)), *cells])
     iqm_rows = [[env, *(_iqm_cell([r for r in runs if r.env_id == env and r.algo == a]) for a in algos)]
                 for env in envs]
-    spread_rows = [[env, *(_cell(_spread([r for r in runs if r.env_id == env and r.algo == a])) for a in algos)]
-                   for env in envs]
+    late_rows = [[[env, *(_cell(_over_runs([r for r in runs if r.env_id == env and r.algo == a], which))
+                   for a in algos)] for env in envs] for which in (0, 1)]
     md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std (ddof 0) over batches and "
           "training seeds, with the number of runs in parentheses; the final behaviour policy is the "
           "mean ± std of its evaluations over the last 10 % of collection, with the number of "
@@ -203,9 +206,13 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
           + "\n## Interquartile mean\n\nIQM of the runs' final returns (the mean of the middle 50 %) "
           "with a 95 % percentile-bootstrap interval over runs (2 000 resamples), and the number of runs.\n\n"
           + _markdown(["Environment", *algos], iqm_rows)
+          + "\n## Second half of training\n\nEach run's mean of its evaluation returns over the second half "
+          "of training (the evaluations after half its updates), a steadier figure than the last evaluation; "
+          "mean ± std over runs, and the number of runs.\n\n"
+          + _markdown(["Environment", *algos], late_rows[0])
           + "\n## Stability over training\n\nEach run's std of its evaluation returns over the second half "
-          "of training (the evaluations after half its updates); mean ± std over runs, and the number of runs.\n\n"
-          + _markdown(["Environment", *algos], spread_rows)
+          "of training; mean ± std over runs, and the number of runs.\n\n"
+          + _markdown(["Environment", *algos], late_rows[1])
           + "\n## Per batch\n\n" + _markdown(["Batch", "Final behaviour", *algos], per_batch))
     write_text(out / "table1.md", md)
     buf = ["env,algorithm,mean,std,n"] + [",".join(str(v) for v in row) for row in csv_rows]
