@@ -46,6 +46,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("batches", nargs="+", type=Path)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--rules", nargs="+", choices=list(RULES), default=list(RULES))
     ap.add_argument("--runs", type=Path, help="the sweep's runs/ directory, for the C check")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
@@ -57,14 +58,15 @@ def main() -> None:
         G = batch_returns(batch, DEFAULT)
         mean_G = [f"G {q.mean():.1f}" for q in np.array_split(G, 4)]
         lines.append(f"| {name} | (mean G of the quarter) | | | | " + " | ".join(mean_G) + " |")
-        for rule, (algo, cfg) in RULES.items():
+        for rule in args.rules:
+            algo, cfg = RULES[rule]
             for seed in args.seeds if rule != "highest" else [0]:
                 sel = select_pairs(batch, algo, cfg, seed=seed)
                 clip = "–"
                 if sel.envelope is not None:
-                    clip = f"{sel.envelope.clip:.1f}"
+                    clip = "off" if sel.envelope.clip is None else f"{sel.envelope.clip:.1f}"
                     run_env = args.runs / name / rule / f"s{seed}" / "envelope.json" if args.runs else None
-                    if run_env is not None and run_env.is_file():
+                    if run_env is not None and run_env.is_file() and sel.envelope.clip is not None:
                         clip += f" / {json.loads(run_env.read_text())['clip']:.1f}"
                 shares = " | ".join(f"{100 * s:.1f} %" for s in quarter_shares(sel.mask))
                 seed_cell = seed if sel.envelope is not None else "–"

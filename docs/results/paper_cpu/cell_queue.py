@@ -1,7 +1,7 @@
 """Run chosen cells of the paper_cpu sweep, in order, on one pinned core (bail sweep's own cells and
 worker; finished cells are skipped here and by a later `bail sweep`).
 
-    python queue.py CORE ITEM...   ITEM = collect:<batch> | <batch-prefix>/<variant>[/s<seed>]
+    python cell_queue.py CORE ITEM...   ITEM = collect:<batch> | <batch-prefix>/<variant>[/s<seed>]
 
 Started with the frozen code (PYTHONPATH=~/bail-study/code/src). Two queues on two cores must not
 name the same cell."""
