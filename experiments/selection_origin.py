@@ -12,7 +12,10 @@ in each quarter of the buffer (and the fraction of the whole batch selected), be
 quarter's mean return G (eq. 1, with augmentation).
 
 With ``--runs`` the clipping value C of each refit is printed beside the C in the matching run's
-``envelope.json``, as a check that the selection analysed is the one that run imitated.
+``envelope.json``, as a check that the selection analysed is the one that run imitated. Run it
+pinned to one core (``taskset -c 0``) as the sweep's workers are: XLA:CPU rounds differently on
+two cores, and early stopping can turn that into another fit (HalfCheetah, seed 0: C = 108.7 on
+two cores, 133.5 pinned, the run's value).
 """
 
 from __future__ import annotations
