@@ -39,9 +39,9 @@ def test_losses_match_the_formulas_of_td3_and_td3_bc():
     q = np_q(nq1, s, pi)
     expected = -2.5 / np.mean(np.abs(q)) * q.mean() + np.mean((pi - a) ** 2)
     f32 = lambda x: np.asarray(x, np.float32)
-    loss, (bc, neg_q) = actor_loss(actor, critics, f32(s), f32(a), f32(low), f32(high), 2.5)
+    loss, (bc, mean_q) = actor_loss(actor, critics, f32(s), f32(a), f32(low), f32(high), 2.5)
     assert float(loss) == pytest.approx(expected, rel=1e-4)
-    assert float(bc) == pytest.approx(np.mean((pi - a) ** 2), rel=1e-5) and float(neg_q) == pytest.approx(-q.mean(), rel=1e-5)
+    assert float(bc) == pytest.approx(np.mean((pi - a) ** 2), rel=1e-5) and float(mean_q) == pytest.approx(q.mean(), rel=1e-5)
     assert float(actor_loss(actor, critics, f32(s), f32(a), f32(low), f32(high), 0.0)[0]) == pytest.approx(
         np.mean((pi - a) ** 2), rel=1e-5)
     # TD3: y = r + γ (1 − d) min_j Q'_j(s', clip(π'(s') + ε, low, high))

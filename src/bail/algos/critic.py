@@ -83,12 +83,12 @@ class CriticState(NamedTuple):
 def actor_loss(actor: Params, critic: Critics, obs: jax.Array, act: jax.Array, low: jax.Array, high: jax.Array,
                alpha: float) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
     """L_π of the module docstring, with (its BC term mean ‖π(s) − a‖² over the action entries,
-    −mean Q_1(s, π(s)))."""
+    mean Q_1(s, π(s)))."""
     pi = actor_apply(actor, obs, low, high)
     q = twin_q(critic, obs, pi)[0]
     lmbda = jax.lax.stop_gradient(alpha / jnp.maximum(jnp.mean(jnp.abs(q)), 1e-6))
     bc = jnp.mean((pi - act) ** 2)
-    return -lmbda * jnp.mean(q) + bc, (bc, -jnp.mean(q))
+    return -lmbda * jnp.mean(q) + bc, (bc, jnp.mean(q))
 
 
 def critic_target(critic_target: Critics, actor_target: Params, rew: jax.Array, next_obs: jax.Array,
@@ -105,7 +105,7 @@ def critic_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nd
 
     ``mask`` marks the selected pairs (BAIL's eq. 4), the only ones the actor imitates; the critic
     learns from every transition. ``run`` is n updates as one ``lax.scan``; its losses are the mean
-    critic loss and the mean BC term and −Q_1 of the actor steps taken. ``export`` gives the
+    critic loss, and the mean BC term and Q_1(s, π(s)) of the actor steps taken. ``export`` gives the
     :class:`bail.nets.Policy`.
     """
     x, mean, std = device_states(observations, bc.normalize_states)
