@@ -32,20 +32,23 @@ def plot_envelope(values: np.ndarray, returns: np.ndarray, clip: float | None, p
     _save(fig, path)
 
 
-def plot_curves(panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]],
+Curve = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # updates, mean, std, colour index
+
+
+def plot_curves(panels: dict[str, dict[str, Curve]],
                 behaviour: dict[str, tuple[float, float] | None], path: str | Path, title: str) -> None:
     """Learning curves (paper Fig. 2–3): one panel per batch, for each algorithm its mean return
     over seeds against updates with a ±1 std band, and the final behaviour policy as a line with
     its ±1 std band; each panel's legend sits below it. ``panels[batch][label] = (updates, mean,
-    std)``."""
+    std, colour index)``: an algorithm keeps its colour across the panels."""
     n = len(panels)
     cols = 2 if n == 4 else min(n, 3)
     rows = -(-n // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.6 * rows), dpi=110, squeeze=False)
     for ax, (batch, curves) in zip(axes.flat, panels.items()):
         handles, labels = [], []
-        for i, (algo, (x, mean, std)) in enumerate(curves.items()):
-            color = f"C{i}"
+        for algo, (x, mean, std, index) in curves.items():
+            color = f"C{index}"
             line, = ax.plot(x, mean, color=color, lw=1.6)
             band = ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
             handles.append((line, band))

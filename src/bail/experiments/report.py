@@ -19,7 +19,7 @@ from scipy.stats import bootstrap, trim_mean
 
 from bail.errors import ConfigError
 from bail.files import write_text
-from bail.plots import plot_curves, tile_images
+from bail.plots import Curve, plot_curves, tile_images
 
 TABLE1 = ("bcq", "bc", "bail")  # the paper's Table 1 columns after the final behaviour policy
 FIGURES = (  # file, what the paper calls it, algorithms compared (drawn when at least two of them ran)
@@ -234,7 +234,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
                 if n:
                     y = np.stack([r.returns[:n] for r in group])
                     label = f"{LABELS.get(a, a)} ({len(group)} seed{'s' if len(group) > 1 else ''})"
-                    curves[label] = (group[0].updates[:n], y.mean(0), y.std(0))
+                    curves[label] = (group[0].updates[:n], y.mean(0), y.std(0), present.index(a))
             if curves:
                 panels[b] = curves
         title = f"{' vs '.join(LABELS.get(a, a) for a in present)} (paper {paper_figure}); mean ± std over seeds"
@@ -271,7 +271,8 @@ def plot_runs(run_dirs: list[str | Path], path: str | Path) -> Path:
             raise ConfigError(f"{d}: no evaluated updates to plot yet")
         key = json.dumps({k: v for k, v in config.items() if k not in ("seed", "bail_version")}, sort_keys=True)
         groups.setdefault(key, []).append((d, config, updates, returns))
-    curves, envs = {}, set()
+    curves: dict[str, Curve] = {}
+    envs = set()
     for group in groups.values():
         d, config, updates, _ = group[0]
         envs.add(config.get("resolved_env_id") or "no env")
@@ -279,7 +280,7 @@ def plot_runs(run_dirs: list[str | Path], path: str | Path) -> Path:
         label = f"{algo} ({len(group)} seeds)" if len(group) > 1 else f"{algo}: {d}"
         n = min(len(g[3]) for g in group)
         y = np.stack([g[3][:n] for g in group])
-        curves[label] = (updates[:n], y.mean(0), y.std(0))
+        curves[label] = (updates[:n], y.mean(0), y.std(0), len(curves))
     path = Path(path)
     together = any(len(g) > 1 for g in groups.values())
     plot_curves({", ".join(sorted(envs)): curves}, {}, path,
