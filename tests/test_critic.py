@@ -8,9 +8,9 @@ import pytest
 from conftest import run_ok, run_user_error
 from test_cli import FAST
 
-from bail.agents.td3 import init_twin_critic
+from bail.agents.td3 import init_twin_critic, smoothed_target
 from bail.algos.bail import SelectionConfig, select_pairs
-from bail.algos.critic import CriticConfig, actor_loss, critic_program, critic_target
+from bail.algos.critic import CriticConfig, actor_loss, critic_program
 from bail.data import Batch
 from bail.envelope import EnvelopeConfig
 from bail.imitation import BCConfig, train_bc
@@ -48,7 +48,7 @@ def test_losses_match_the_formulas_of_td3_and_td3_bc():
     eps = rng.uniform(-1, 1, (7, 2))
     a2 = np.clip(np_policy(na, s2, low, high) + eps, low, high)
     y = r + 0.99 * (1 - done) * np.minimum(np_q(nq1, s2, a2), np_q(nq2, s2, a2))
-    got = critic_target(critics, actor, f32(r), f32(s2), f32(done), f32(eps), f32(low), f32(high), 0.99)
+    got = smoothed_target(critics, actor, f32(r), f32(s2), f32(done), f32(eps), f32(low), f32(high), 0.99)
     np.testing.assert_allclose(np.asarray(got), y, rtol=1e-4, atol=1e-5)
 
 

@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 
 import bail
 from bail.agents import make_agent
+from bail.config import check_ranges
 from bail.data.batch import Batch
 from bail.data.io import save_batch
 from bail.envs import env_spaces, make_env
@@ -67,15 +68,8 @@ class CollectConfig:
     final_fraction: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.steps < 1:
-            raise ConfigError(f"steps must be positive, got {self.steps}")
-        if self.noise < 0:
-            raise ConfigError(f"noise must be non-negative, got {self.noise}")
-        bad_start = self.start_steps is not None and self.start_steps < 0
-        if bad_start or self.eval_every < 1 or self.eval_episodes < 1:
-            raise ConfigError("start_steps must be ≥ 0, eval_every and eval_episodes ≥ 1")
-        if not 0 < self.final_fraction <= 1:
-            raise ConfigError(f"final_fraction must be in (0, 1], got {self.final_fraction}")
+        check_ranges(self, positive=("steps", "eval_every", "eval_episodes"), nonnegative=("noise", "start_steps"),
+                     unit=("final_fraction",))
 
 
 def final_policy_stats(eval_steps: list[int], eval_returns: list[float], steps: int,

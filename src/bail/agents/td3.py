@@ -66,6 +66,19 @@ def twin_critic_loss(critic: Critics, obs: jax.Array, act: jax.Array, target: ja
     return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2)
 
 
+def smoothing_noise(key: jax.Array, shape: tuple[int, ...], sigma: float, clip: float, half: jax.Array) -> jax.Array:
+    """Target policy smoothing: clip(ε, ±c) × the action half-range, ε ~ N(0, σ²)."""
+    return jnp.clip(sigma * jax.random.normal(key, shape), -clip, clip) * half
+
+
+def smoothed_target(critic_target: Critics, actor_target: Params, rew: jax.Array, next_obs: jax.Array,
+                    done: jax.Array, noise: jax.Array, low: jax.Array, high: jax.Array, gamma: float) -> jax.Array:
+    """TD3's critic target y = r + γ (1 − terminal) min_j Q'_j(s', clip(μ'(s') + noise, low, high)),
+    not differentiated, for the smoothing ``noise`` of :func:`smoothing_noise`."""
+    next_act = jnp.clip(actor_apply(actor_target, next_obs, low, high) + noise, low, high)
+    return jax.lax.stop_gradient(rew + gamma * (1.0 - done) * jnp.minimum(*twin_q(critic_target, next_obs, next_act)))
+
+
 # --- TD3 ------------------------------------------------------------------------------------------
 
 class TD3State(NamedTuple):
@@ -121,11 +134,9 @@ def update_many(state: TD3State, replay: Replay, size: jax.Array, n: jax.Array, 
         next_obs, done = replay.next_obs[idx], replay.done[idx]
 
         # Critics: y = r + γ (1 − terminal) min_j Q'_j(s', clip(μ'(s') + clip(ε, ±c))), ε ~ N(0, σ²).
-        noise = jnp.clip(config.policy_noise * jax.random.normal(k_noise, act.shape),
-                         -config.noise_clip, config.noise_clip) * half
-        next_act = jnp.clip(actor_apply(state.actor_target, next_obs, low, high) + noise, low, high)
-        target = jax.lax.stop_gradient(
-            rew + config.gamma * (1.0 - done) * jnp.minimum(*twin_q(state.critic_target, next_obs, next_act)))
+        noise = smoothing_noise(k_noise, act.shape, config.policy_noise, config.noise_clip, half)
+        target = smoothed_target(state.critic_target, state.actor_target, rew, next_obs, done, noise, low, high,
+                                 config.gamma)
 
         critic_loss, grads = jax.value_and_grad(twin_critic_loss)(state.critic, obs, act, target)
         updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)

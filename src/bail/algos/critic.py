@@ -29,7 +29,7 @@ import numpy as np
 import optax
 
 from bail.agents.ddpg import actor_apply, soft_update
-from bail.agents.td3 import Critics, init_twin_critic, twin_critic_loss, twin_q
+from bail.agents.td3 import Critics, init_twin_critic, smoothed_target, smoothing_noise, twin_critic_loss, twin_q
 from bail.config import check_ranges
 from bail.imitation import BCConfig
 from bail.loop import Program
@@ -91,13 +91,6 @@ def actor_loss(actor: Params, critic: Critics, obs: jax.Array, act: jax.Array, l
     return -lmbda * jnp.mean(q) + bc, (bc, jnp.mean(q))
 
 
-def critic_target(critic_target: Critics, actor_target: Params, rew: jax.Array, next_obs: jax.Array,
-                  done: jax.Array, noise: jax.Array, low: jax.Array, high: jax.Array, gamma: float) -> jax.Array:
-    """y of the module docstring, for the (already clipped and scaled) smoothing noise ``noise``."""
-    next_act = jnp.clip(actor_apply(actor_target, next_obs, low, high) + noise, low, high)
-    return rew + gamma * (1.0 - done) * jnp.minimum(*twin_q(critic_target, next_obs, next_act))
-
-
 def critic_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                    next_observations: np.ndarray, terminals: np.ndarray, mask: np.ndarray, act_low: np.ndarray,
                    act_high: np.ndarray, config: CriticConfig = CriticConfig(), bc: BCConfig = BCConfig()) -> Program:
@@ -145,10 +138,10 @@ def critic_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nd
         def step(state, k):
             k_idx, k_noise, k_actor = jax.random.split(k, 3)
             idx = jax.random.randint(k_idx, (config.batch_size,), 0, x.shape[0])
-            noise = jnp.clip(config.policy_noise * jax.random.normal(k_noise, (config.batch_size, act_dim)),
-                             -config.noise_clip, config.noise_clip) * half
-            y = jax.lax.stop_gradient(critic_target(state.critic_target, state.actor_target, r[idx], x_next[idx],
-                                                    d[idx], noise, low, high, config.gamma))
+            noise = smoothing_noise(k_noise, (config.batch_size, act_dim), config.policy_noise, config.noise_clip,
+                                    half)
+            y = smoothed_target(state.critic_target, state.actor_target, r[idx], x_next[idx], d[idx], noise, low,
+                                high, config.gamma)
             c_loss, grads = jax.value_and_grad(twin_critic_loss)(state.critic, x[idx], a[idx], y)
             upd, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
             critic = optax.apply_updates(state.critic, upd)
