@@ -24,8 +24,10 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 import d3rlpy
 import gymnasium as gym
@@ -37,12 +39,28 @@ from d3rlpy.logging import NoopAdapterFactory
 torch.set_num_threads(1)  # one core per run, as bail's sweep workers
 
 
+def fail(message: str) -> NoReturn:
+    """One line on stderr and exit status 2, as the bail command does for bad input."""
+    print(f"d3rlpy_offline: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def load(path: Path) -> d3rlpy.dataset.MDPDataset:
-    """The D4RL-layout batch as an MDPDataset; a buffer that stops mid-episode ends it there."""
-    with h5py.File(path, "r") as f:
-        obs, act, rew = (np.asarray(f[k], np.float32) for k in ("observations", "actions", "rewards"))
-        terminals = np.asarray(f["terminals"], bool)
-        timeouts = np.asarray(f["timeouts"], bool) if "timeouts" in f else np.zeros(len(rew), bool)
+    """The D4RL-layout batch as an MDPDataset; a buffer that stops mid-episode ends it there.
+
+    A file that is not such a batch ends the script with one line (exit 2) before any training."""
+    keys = ("observations", "actions", "rewards", "terminals")
+    try:
+        with h5py.File(path, "r") as f:
+            if missing := [k for k in keys if k not in f]:
+                fail(f"{path}: not a batch file (no {', '.join(missing)})")
+            obs, act, rew = (np.asarray(f[k], np.float32) for k in keys[:3])
+            terminals = np.asarray(f["terminals"], bool)
+            timeouts = np.asarray(f["timeouts"], bool) if "timeouts" in f else np.zeros(len(rew), bool)
+    except OSError as e:
+        fail(f"{path}: not a readable HDF5 file ({e})")
+    if len({len(obs), len(act), len(rew), len(terminals), len(timeouts)}) != 1 or len(rew) == 0:
+        fail(f"{path}: its datasets are empty or differ in length")
     timeouts[-1] |= not terminals[-1]
     return d3rlpy.dataset.MDPDataset(obs, act, rew, terminals.astype(np.float32), timeouts.astype(np.float32))
 
@@ -61,7 +79,7 @@ def make(algo: str, updates: int):
             expectile=0.7, reward_scaler=d3rlpy.preprocessing.ReturnBasedRewardScaler(multiplier=1000.0),
             actor_optim_factory=d3rlpy.optimizers.AdamFactory(lr_scheduler_factory=schedule),
             observation_scaler=scaler).create("cpu")
-    raise SystemExit(f"unknown algorithm {algo!r}")
+    raise ValueError(f"unknown algorithm {algo!r}")  # --algos has its choices
 
 
 def evaluate(policy, env: gym.Env, episodes: int, seed: int) -> list[float]:
@@ -110,25 +128,33 @@ def main() -> None:
     """Run every missing (batch, algorithm, seed) of the sweep directory."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sweep", type=Path, required=True)
-    ap.add_argument("--algos", nargs="+", default=["td3bc", "iql"])
+    ap.add_argument("--algos", nargs="+", choices=["td3bc", "iql"], default=["td3bc", "iql"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--batches", nargs="*", help="batch names (default: every batch of the sweep)")
     ap.add_argument("--updates", type=int, default=100_000)
     ap.add_argument("--eval-every", type=int, default=5_000)
     ap.add_argument("--episodes", type=int, default=10)
     args = ap.parse_args()
+    jobs = []  # every description is checked before the first run: a bad one fails at once, not hours later
     for info_path in sorted(args.sweep.glob("batches/*.json")):
         batch = info_path.stem
         if args.batches and batch not in args.batches:
             continue
-        info = json.loads(info_path.read_text())
-        dataset_path = Path(info["dataset"])
-        for algo in args.algos:
-            for seed in args.seeds:
-                out = args.sweep / "runs" / batch / f"d3rlpy-{algo}" / f"s{seed}"
-                if (out / "metrics.csv").exists():
-                    continue
-                run(batch, dataset_path, info["env_id"], algo, seed, args, out)
+        try:
+            info = json.loads(info_path.read_text())
+            dataset_path, env_id = Path(info["dataset"]).expanduser(), info["env_id"]
+            gym.spec(env_id)
+        except (OSError, ValueError, KeyError, TypeError, gym.error.Error) as e:
+            fail(f"{info_path}: not a batch description of bail sweep ({type(e).__name__}: {e})")
+        if not dataset_path.is_file():
+            fail(f"{info_path}: its batch file {dataset_path} does not exist")
+        jobs += [(batch, dataset_path, env_id, algo, seed) for algo in args.algos for seed in args.seeds]
+    if not jobs:
+        fail(f"{args.sweep}: no batches/*.json{' of the named batches' if args.batches else ''}")
+    for batch, dataset_path, env_id, algo, seed in jobs:
+        out = args.sweep / "runs" / batch / f"d3rlpy-{algo}" / f"s{seed}"
+        if not (out / "metrics.csv").exists():
+            run(batch, dataset_path, env_id, algo, seed, args, out)
 
 
 if __name__ == "__main__":

@@ -22,13 +22,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
 from bail.algos.bail import SelectionConfig, batch_returns, select_pairs
 from bail.data import load_batch
+from bail.errors import BailError
 
 DEFAULT = SelectionConfig()
 RULES = {  # the sweep's variant name → (algorithm, selection settings), as experiments/paper_cpu.toml
@@ -44,6 +47,12 @@ def quarter_shares(mask: np.ndarray) -> list[float]:
     return [q.sum() / mask.sum() for q in quarters]
 
 
+def fail(message: str) -> NoReturn:
+    """One line on stderr and exit status 2, as the bail command does for bad input."""
+    print(f"selection_origin: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def main() -> None:
     """Print (and with --out write) one markdown table over the given batches."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -53,10 +62,16 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, help="the sweep's runs/ directory, for the C check")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
+    missing = [str(p) for p in args.batches if not p.is_file()]
+    if missing:
+        fail(f"no such batch file: {', '.join(missing)}")
     lines = ["| batch | rule | seed | C (refit / run) | selected | Q1 | Q2 | Q3 | Q4 (last) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for path in args.batches:
-        batch = load_batch(path)
+        try:
+            batch = load_batch(path)
+        except BailError as e:
+            fail(str(e))
         name = path.stem
         G = batch_returns(batch, DEFAULT)
         mean_G = [f"G {q.mean():.1f}" for q in np.array_split(G, 4)]
