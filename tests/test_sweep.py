@@ -224,6 +224,50 @@ def test_bad_inputs_to_sweep_and_report_fail_in_one_line_and_write_nothing(tmp_p
     assert len(err) == 2 and all(line.startswith("bail: error:") for line in err)
 
 
+def test_status_lists_each_cell_and_writes_nothing(tiny_h5, tmp_path, capsys):
+    toml = write_toml(tmp_path / "s.toml", f"""name = "s"
+seeds = [0, 1]
+algos = ["bc", "bcq"]
+[train]
+updates = 40
+[[batches]]
+env = "Hopper-v5"
+steps = 500
+[[batches]]
+env = "Hopper-v5"
+dataset = "{tiny_h5}"
+name = "tiny"
+""")
+    out = tmp_path / "exp"
+    # the files by which a sweep knows a cell's state (docs/design.md §8): a collection's
+    # checkpoint, a run's policy (finished) or its config.json (started, metrics so far)
+    (out / "batches").mkdir(parents=True)
+    (out / "batches" / "Hopper-v5-ddpg-sigma0.5-b0.h5.ckpt").write_bytes(b"")
+    (out / "runs" / "tiny" / "bc" / "s1").mkdir(parents=True)
+    (out / "runs" / "tiny" / "bc" / "s1" / "policy.safetensors").write_bytes(b"")
+    started = out / "runs" / "tiny" / "bcq" / "s0"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text("{}")
+    (started / "metrics.csv").write_text("update,return_mean,return_std\n20,1.5,0.0\n")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+
+    assert main(["sweep", "--config", str(toml), "--out", str(out), "--status"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split("  ")[0].strip() for line in lines[:-1]] == [
+        "started", "to do", "to do", "to do", "to do",  # the collection first, then BCQ before BC
+        "started, 20 of 40 updates", "to do", "to do", "done"]
+    assert [line.split("  ")[-1].strip() for line in lines[:-1]] == [
+        "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s0",
+        "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s1", "train Hopper-v5-ddpg-sigma0.5-b0/bc/s0",
+        "train Hopper-v5-ddpg-sigma0.5-b0/bc/s1", "train tiny/bcq/s0", "train tiny/bcq/s1", "train tiny/bc/s0",
+        "train tiny/bc/s1"]
+    assert lines[-1] == f"sweep s in {out}: 1 done, 2 started, 6 to do, of 9 cells"
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+    (out / "sweep.json").write_text('{"name": "another"}')
+    assert main(["sweep", "--config", str(toml), "--out", str(out), "--status"]) == 2
+    assert "holds a different sweep" in capsys.readouterr().err
+
+
 def test_cells_are_scheduled_batch_by_batch_costliest_first(tmp_path):
     from bail.experiments.runner import _schedule
     s = {"algos": ["bc", "bcq"], "batches": [{"env": "Hopper-v5", "steps": 500}, {"env": "Walker2d-v5", "steps": 500}]}

@@ -349,14 +349,23 @@ def cmd_collect(args) -> None:
 
 
 def cmd_sweep(args) -> None:
-    """`bail sweep`: run (or resume) every unfinished cell of a sweep file."""
+    """`bail sweep`: run (or resume) every unfinished cell of a sweep file, or with --status list their states."""
     from bail.experiments.grid import read_sweep
-    from bail.experiments.runner import raise_on_failures, run_sweep
+    from bail.experiments.runner import raise_on_failures, run_sweep, sweep_status
 
     if args.address and args.backend != "ray":
         raise ConfigError("--address is the Ray cluster to run on: it needs --backend ray")
     sweep = read_sweep(args.config, args.out)
     out = Path(args.out) if args.out else Path("runs") / sweep.name
+    if args.status:
+        rows = sweep_status(sweep, out)
+        width = max(len(state) for state, _ in rows)
+        for state, label in rows:
+            print(f"{state:<{width}}  {label}")
+        counts = {s: sum(state.startswith(s) for state, _ in rows) for s in ("done", "started", "to do")}
+        print(f"sweep {sweep.name} in {out}: {counts['done']} done, {counts['started']} started, "
+              f"{counts['to do']} to do, of {len(rows)} cells")
+        return
     args.on_interrupt = lambda: (f"finished cells are saved in {out} (half-done ones resume from their checkpoints); "
                                  f"continue with: {_command(args.argv)}")
     summary = run_sweep(sweep, out, backend=args.backend, workers=args.workers, address=args.address,
@@ -512,6 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local worker processes, each pinned to a core (default: 1, this process)")
     w.add_argument("--address", help="Ray cluster address, only with --backend ray "
                                      "(default: a local Ray instance)")
+    w.add_argument("--status", action="store_true",
+                   help="list every cell as done, started or to do, and run nothing (safe while the sweep runs)")
     w.set_defaults(func=cmd_sweep)
 
     r = sub.add_parser("report", help="Table 1 and Figures 1-3 from a sweep directory")

@@ -336,6 +336,39 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     return SweepSummary(ran, skipped, failed)
 
 
+def _updates_done(run: Path) -> int | None:
+    """The last evaluated update in a run directory's ``metrics.csv``, or None if it has none."""
+    try:
+        lines = (run / "metrics.csv").read_text().split()
+        return int(lines[-1].split(",")[0]) if len(lines) > 1 else None
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
+    """(state, cell label) of every cell, in the order :func:`run_sweep` would run them; the state
+    is ``done``, ``started`` (a checkpoint it resumes from; for training, with the updates done)
+    or ``to do``. Reads only file names and ``metrics.csv``: safe beside a running sweep. Raises
+    ConfigError when ``out`` holds a different sweep."""
+    from bail.collect import checkpoint_path
+
+    _new_spec(sweep, Path(out))
+    cells: list[CollectCell | TrainCell] = [*sweep.collect, *sweep.train]
+    rows = []
+    for cell in sorted(cells, key=_schedule(sweep)):
+        if isinstance(cell, CollectCell):
+            state = "done" if cell.path.exists() else "started" if checkpoint_path(cell.path).exists() else "to do"
+        elif (cell.out / "policy.safetensors").exists():
+            state = "done"
+        elif (cell.out / "config.json").exists():
+            done = _updates_done(cell.out)
+            state = "started" if done is None else f"started, {done} of {cell.config.updates} updates"
+        else:
+            state = "to do"
+        rows.append((state, cell.label))
+    return rows
+
+
 def raise_on_failures(summary: SweepSummary) -> None:
     """Raise a BailError naming the first failure if any cell failed."""
     if summary.failed:
