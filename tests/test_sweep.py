@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from safetensors.numpy import save_file
 
 from bail.cli import main
 from bail.errors import BailError, ConfigError
@@ -242,7 +243,7 @@ name = "tiny"
     # the files by which a sweep knows a cell's state (docs/design.md §8): a collection's
     # checkpoint, a run's policy (finished) or its config.json (started, metrics so far)
     (out / "batches").mkdir(parents=True)
-    (out / "batches" / "Hopper-v5-ddpg-sigma0.5-b0.h5.ckpt").write_bytes(b"")
+    save_file({"x": np.zeros(1)}, str(out / "batches" / "Hopper-v5-ddpg-sigma0.5-b0.h5.ckpt"), metadata={"t": "300"})
     (out / "runs" / "tiny" / "bc" / "s1").mkdir(parents=True)
     (out / "runs" / "tiny" / "bc" / "s1" / "policy.safetensors").write_bytes(b"")
     started = out / "runs" / "tiny" / "bcq" / "s0"
@@ -254,7 +255,7 @@ name = "tiny"
     assert main(["sweep", "--config", str(toml), "--out", str(out), "--status"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert [line.split("  ")[0].strip() for line in lines[:-1]] == [
-        "started", "to do", "to do", "to do", "to do",  # the collection first, then BCQ before BC
+        "started, 300 of 500 steps", "to do", "to do", "to do", "to do",  # the collection, then BCQ before BC
         "started, 20 of 40 updates", "to do", "to do", "done"]
     assert [line.split("  ")[-1].strip() for line in lines[:-1]] == [
         "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s0",

@@ -345,10 +345,22 @@ def _updates_done(run: Path) -> int | None:
         return None
 
 
+def _steps_done(checkpoint: Path) -> int | None:
+    """The environment steps recorded in a collection checkpoint's header (its tensors are not
+    read), or None if it cannot be read."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(checkpoint), "np") as f:
+            return int((f.metadata() or {})["t"])
+    except (SafetensorError, OSError, ValueError, KeyError):
+        return None
+
+
 def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
     """(state, cell label) of every cell, in the order :func:`run_sweep` would run them; the state
-    is ``done``, ``started`` (a checkpoint it resumes from; for training, with the updates done)
-    or ``to do``. Reads only file names and ``metrics.csv``: safe beside a running sweep. Raises
+    is ``done``, ``started`` (a checkpoint it resumes from, with the steps or updates done) or
+    ``to do``. Reads only file names and ``metrics.csv``: safe beside a running sweep. Raises
     ConfigError when ``out`` holds a different sweep."""
     from bail.collect import checkpoint_path
 
@@ -357,7 +369,10 @@ def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
     rows = []
     for cell in sorted(cells, key=_schedule(sweep)):
         if isinstance(cell, CollectCell):
-            state = "done" if cell.path.exists() else "started" if checkpoint_path(cell.path).exists() else "to do"
+            ckpt = checkpoint_path(cell.path)
+            steps = _steps_done(ckpt) if ckpt.exists() else None
+            state = ("done" if cell.path.exists() else "to do" if not ckpt.exists() else
+                     "started" if steps is None else f"started, {steps} of {cell.config.steps} steps")
         elif (cell.out / "policy.safetensors").exists():
             state = "done"
         elif (cell.out / "config.json").exists():
