@@ -359,7 +359,7 @@ def cmd_sweep(args) -> None:
     out = Path(args.out) if args.out else Path("runs") / sweep.name
     if args.status:
         rows = sweep_status(sweep, out)
-        width = max(len(state) for state, _ in rows)
+        width = max((len(state) for state, _ in rows), default=0)
         for state, label in rows:
             print(f"{state:<{width}}  {label}")
         counts = {s: sum(state.startswith(s) for state, _ in rows) for s in ("done", "started", "to do")}
