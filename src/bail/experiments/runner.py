@@ -361,8 +361,7 @@ def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
     """(state, cell label) of every cell, in the order :func:`run_sweep` would run them; the state
     is ``done``, ``started`` (a checkpoint it resumes from, with the steps or updates done) or
     ``to do``. Reads only file names, ``metrics.csv`` and checkpoint headers: safe beside a
-    running sweep. Raises
-    ConfigError when ``out`` holds a different sweep."""
+    running sweep. Raises ConfigError when ``out`` holds a different sweep."""
     from bail.collect import checkpoint_path
 
     _new_spec(sweep, Path(out))
