@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from bail.agents import AGENTS
-from bail.collect import CollectConfig
+from bail.collect import CollectConfig, checkpoint_path
 from bail.config import apply_overrides, merge, table_keys
 from bail.envs import env_spaces
 from bail.errors import ConfigError
@@ -106,6 +106,16 @@ class CollectCell:
         """The cell's name in the sweep log."""
         return f"collect {self.batch}"
 
+    @property
+    def done(self) -> bool:
+        """Whether the batch file is written."""
+        return self.path.exists()
+
+    @property
+    def checkpoint(self) -> Path:
+        """The checkpoint an interrupted collection resumes from (``<batch file>.ckpt``)."""
+        return checkpoint_path(self.path)
+
 
 @dataclass(frozen=True)
 class TrainCell:
@@ -122,6 +132,16 @@ class TrainCell:
     def label(self) -> str:
         """The cell's name in the sweep log."""
         return f"train {self.batch}/{self.variant}/s{self.seed}"
+
+    @property
+    def done(self) -> bool:
+        """Whether the run finished (its policy is written)."""
+        return (self.out / "policy.safetensors").exists()
+
+    @property
+    def started(self) -> bool:
+        """Whether the run began (its ``config.json`` is written), so that it resumes."""
+        return (self.out / "config.json").exists()
 
 
 @dataclass(frozen=True)

@@ -277,7 +277,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
     # Read every existing batch before writing anything: a missing or malformed one leaves no
     # sweep directory behind.
     infos = {name: batch_info(name, dataset) for name, dataset in sweep.batch_sources.items()
-             if (name not in collected or collected[name].path.exists())
+             if (name not in collected or collected[name].done)
              and not batch_info_path(out, name).exists()}
     with sweep_lock(out):
         return _run_locked(sweep, out, backend, workers, address, log, infos)
@@ -292,8 +292,8 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     for name, info in infos.items():
         write_json(batch_info_path(out, name), info)
 
-    todo_collect = [c for c in sweep.collect if not c.path.exists()]
-    todo_train = [t for t in sweep.train if not (t.out / "policy.safetensors").exists()]
+    todo_collect = [c for c in sweep.collect if not c.done]
+    todo_train = [t for t in sweep.train if not t.done]
     skipped = len(sweep.collect) + len(sweep.train) - len(todo_collect) - len(todo_train)
     missing = {c.batch for c in todo_collect}
     ready: list[CollectCell | TrainCell] = todo_collect + [t for t in todo_train if t.needs not in missing]
@@ -362,20 +362,16 @@ def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
     is ``done``, ``started`` (a checkpoint it resumes from, with the steps or updates done) or
     ``to do``. Reads only file names, ``metrics.csv`` and checkpoint headers: safe beside a
     running sweep. Raises ConfigError when ``out`` holds a different sweep."""
-    from bail.collect import checkpoint_path
-
     _new_spec(sweep, Path(out))
     cells: list[CollectCell | TrainCell] = [*sweep.collect, *sweep.train]
     rows = []
     for cell in sorted(cells, key=_schedule(sweep)):
-        if isinstance(cell, CollectCell):
-            ckpt = checkpoint_path(cell.path)
-            steps = _steps_done(ckpt) if ckpt.exists() else None
-            state = ("done" if cell.path.exists() else "to do" if not ckpt.exists() else
-                     "started" if steps is None else f"started, {steps} of {cell.config.steps} steps")
-        elif (cell.out / "policy.safetensors").exists():
+        if cell.done:
             state = "done"
-        elif (cell.out / "config.json").exists():
+        elif isinstance(cell, CollectCell) and cell.checkpoint.exists():
+            steps = _steps_done(cell.checkpoint)
+            state = "started" if steps is None else f"started, {steps} of {cell.config.steps} steps"
+        elif isinstance(cell, TrainCell) and cell.started:
             done = _updates_done(cell.out)
             state = "started" if done is None else f"started, {done} of {cell.config.updates} updates"
         else:

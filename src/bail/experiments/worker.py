@@ -45,8 +45,7 @@ def _collect(cell) -> str:
 def _train(cell) -> str:
     from bail.train import train
 
-    resume = (cell.out / "config.json").exists()
-    result = train(None if resume else cell.config, cell.out, progress=False, resume=resume)
+    result = train(None if cell.started else cell.config, cell.out, progress=False, resume=cell.started)
     last = result.metrics[-1]
     if last["return_mean"] == "":
         return f"{last['update']} updates (no evaluation)"
