@@ -5,7 +5,9 @@
 For every batch of a swept directory (``<sweep>/batches/*.json`` names the batch and its file) and
 every seed, trains d3rlpy's algorithm on the batch file for ``--updates`` gradient steps and
 evaluates the deterministic policy every ``--eval-every`` steps on ``--episodes`` episodes of the
-batch's environment: bail's training protocol. Each run goes to
+batch's environment. The seeds and those three numbers default to the sweep's own (its
+``sweep.json``: ``seeds`` and the ``[train]`` table), so that d3rlpy runs under the protocol of
+bail's runs beside it. Each run goes to
 ``<sweep>/runs/<batch>/d3rlpy-<algo>/s<seed>/`` as ``config.json`` and ``metrics.csv`` (bail's
 columns ``update, return_mean, return_std``), so ``bail report <sweep>`` puts the runs beside
 bail's. A finished run is skipped; an unfinished one starts again (d3rlpy saves its models with
@@ -13,7 +15,7 @@ pickle, which bail never loads).
 
 Hyper-parameters are those of d3rlpy's own reproduction scripts (``reproductions/offline/
 td3_plus_bc.py`` and ``iql.py``), with IQL's cosine schedule spanning ``--updates``; those scripts
-train for 500 k (TD3+BC) and 1 M (IQL) steps, where bail's protocol here is 100 k.
+train for 500 k (TD3+BC) and 1 M (IQL) steps.
 
 Needs d3rlpy in its own virtual environment (``pip install torch==2.13.0 d3rlpy "gymnasium[mujoco]"
 h5py``); it is not a dependency of bail.
@@ -124,17 +126,34 @@ def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args,
     tmp.replace(out / "metrics.csv")
 
 
+def protocol(args: argparse.Namespace) -> None:
+    """Fill the seeds and the training protocol not given on the command line from the sweep's
+    ``sweep.json``; a value neither gives ends the script with one line (exit 2)."""
+    try:
+        spec = json.loads((args.sweep / "sweep.json").read_text())
+        train = spec.get("train", {})
+    except (OSError, ValueError, AttributeError) as e:
+        fail(f"{args.sweep}: no readable sweep.json ({type(e).__name__}: {e})")
+    for arg, value in (("seeds", spec.get("seeds", [0])), ("updates", train.get("updates")),
+                       ("eval_every", train.get("eval_every")), ("episodes", train.get("eval_episodes"))):
+        if getattr(args, arg) is None:
+            if value is None:
+                fail(f"{args.sweep}/sweep.json gives no {arg}: pass --{arg.replace('_', '-')}")
+            setattr(args, arg, value)
+
+
 def main() -> None:
     """Run every missing (batch, algorithm, seed) of the sweep directory."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sweep", type=Path, required=True)
     ap.add_argument("--algos", nargs="+", choices=["td3bc", "iql"], default=["td3bc", "iql"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--seeds", nargs="+", type=int, help="default: the sweep's seeds (bail sweep's default: [0])")
     ap.add_argument("--batches", nargs="*", help="batch names (default: every batch of the sweep)")
-    ap.add_argument("--updates", type=int, default=100_000)
-    ap.add_argument("--eval-every", type=int, default=5_000)
-    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--updates", type=int, help="default: the sweep's train.updates")
+    ap.add_argument("--eval-every", type=int, help="default: the sweep's train.eval_every")
+    ap.add_argument("--episodes", type=int, help="default: the sweep's train.eval_episodes")
     args = ap.parse_args()
+    protocol(args)
     jobs = []  # every description is checked before the first run: a bad one fails at once, not hours later
     for info_path in sorted(args.sweep.glob("batches/*.json")):
         batch = info_path.stem
