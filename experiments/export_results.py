@@ -3,11 +3,12 @@
     python experiments/export_results.py ~/bail-study docs/results/paper_cpu
 
 Copies ``sweep.json``, ``sweep.log``, ``batches/*.json`` and, for every finished training cell
-(``policy.safetensors`` present), ``config.json``, ``metrics.csv``, ``timings.csv``,
-``envelope.json`` and the ``envelope.png`` of each batch's first BAIL seed — never batches or
-checkpoints — then runs ``bail report`` on the copy, so that its report is made from exactly
-the committed files, and writes ``wall_times.md``: each finished cell's wall time (the last
-``wall_time_s`` of its ``timings.csv``).
+(``policy.safetensors`` present; a ``d3rlpy-*`` run of ``bench/d3rlpy_offline.py`` has no policy
+file and is finished once its ``metrics.csv``, written last, exists), ``config.json``,
+``metrics.csv``, ``timings.csv``, ``envelope.json`` and the ``envelope.png`` of each batch's first
+BAIL seed — never batches or checkpoints — then runs ``bail report`` on the copy, so that its
+report is made from exactly the committed files, and writes ``wall_times.md``: each finished
+cell's wall time (the last ``wall_time_s`` of its ``timings.csv``).
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ def export(sweep: Path, dest: Path) -> int:
     for info in sorted(sweep.glob("batches/*.json")):
         shutil.copyfile(info, dest / "batches" / info.name)
     cells = 0
-    for done in sorted(sweep.glob("runs/*/*/s*/policy.safetensors")):
-        run = done.parent
+    for run in sorted(p.parent for p in sweep.glob("runs/*/*/s*/metrics.csv")):
+        if not (run / "policy.safetensors").is_file() and not run.parent.name.startswith("d3rlpy-"):
+            continue
         target = dest / run.relative_to(sweep)
         target.mkdir(parents=True, exist_ok=True)
         for name in SMALL:

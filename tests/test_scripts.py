@@ -1,5 +1,6 @@
 """The analysis scripts under experiments/ and bench/ that run on bail's own files."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ from bail.data import Batch, save_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
+from export_results import export  # noqa: E402
 from selection_origin import quarter_shares  # noqa: E402
 
 
@@ -44,3 +46,61 @@ def test_selection_origin_refuses_a_bad_batch_in_one_line(tmp_path):
                            capture_output=True, text=True)
         assert r.returncode == 2 and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("selection_origin: ")
+
+
+def lay_run(sweep: Path, batch: str, variant: str, seed: int, returns: list[float], policy: bool = True) -> Path:
+    """A finished run directory as bail sweep (or d3rlpy_offline, policy=False) leaves it: an
+    evaluation after each update 1 … len(returns)."""
+    run = sweep / "runs" / batch / variant / f"s{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"updates": len(returns), "seed": seed,
+                                                 "resolved_env_id": "Hopper-v5"}))
+    rows = "".join(f"{u},{r},0.0\n" for u, r in enumerate(returns, 1))
+    (run / "metrics.csv").write_text("update,return_mean,return_std\n" + rows)
+    if policy:
+        (run / "policy.safetensors").write_bytes(b"")
+    return run
+
+
+def test_compare_selectors_applies_the_rule_by_hand(tmp_path):
+    # reference: batch A 90, 110 → 100; batch B 200 (constant over training)
+    for seed, g in enumerate((90.0, 110.0)):
+        lay_run(tmp_path, "A", "ref", seed, [g] * 4)
+    lay_run(tmp_path, "B", "ref", 0, [200.0] * 4)
+    # good: +20 %, +5 % at the last evaluation → mean +12.5 %, worst +5 %: recommended; over the
+    # second half (evaluations 3 and 4) A is (60 + 120) / 2 = 90 → −10 %, B +5 %: mean −2.5 %
+    lay_run(tmp_path, "A", "good", 0, [0.0, 0.0, 60.0, 120.0])
+    lay_run(tmp_path, "B", "good", 0, [210.0] * 4)
+    # lopsided: +50 %, −15 % → mean +17.5 % but a batch below −10 %: not recommended
+    lay_run(tmp_path, "A", "lopsided", 0, [150.0] * 4)
+    lay_run(tmp_path, "B", "lopsided", 0, [170.0] * 4)
+    lay_run(tmp_path, "A", "partial", 0, [500.0] * 4)
+    out = tmp_path / "verdict.md"
+    subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path, "--reference", "ref",
+                    "--out", out], check=True, capture_output=True)
+    last, late = out.read_text().split("## Mean over the second half")
+    assert "| good | 120.0 (1) +20.0 % | 210.0 (1) +5.0 % | +12.5 % | +5.0 % | recommended |" in last
+    assert "| lopsided | 150.0 (1) +50.0 % | 170.0 (1) -15.0 % | +17.5 % | -15.0 % | not recommended |" in last
+    assert "| partial | 500.0 (1) +400.0 % | — | — | — | incomplete |" in last
+    assert "| ref | 100.0 (2) | 200.0 (1) | — | — | reference |" in last
+    assert "| good | 90.0 (1) -10.0 % | 210.0 (1) +5.0 % | -2.5 % | -10.0 % | not recommended |" in late
+
+
+def test_compare_selectors_refuses_in_one_line(tmp_path):
+    lay_run(tmp_path, "A", "bail", 0, [1.0, 2.0])
+    for args in ([tmp_path / "empty"], [tmp_path]):  # no runs; no runs of the reference bail-paper
+        r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", *args],
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+        assert r.stderr.startswith("compare_selectors: ")
+
+
+def test_export_copies_finished_bail_cells_and_d3rlpy_runs(tmp_path):
+    sweep, dest = tmp_path / "sweep", tmp_path / "dest"
+    lay_run(sweep, "A", "bail", 0, [1.0, 2.0])
+    lay_run(sweep, "A", "bail", 1, [1.0, 2.0], policy=False)  # a bail cell still training
+    lay_run(sweep, "A", "d3rlpy-iql", 0, [3.0, 4.0], policy=False)  # finished: d3rlpy runs have no policy file
+    assert export(sweep, dest) == 2
+    assert sorted(p.parent.relative_to(dest).as_posix() for p in dest.glob("runs/*/*/s*/metrics.csv")) == [
+        "runs/A/bail/s0", "runs/A/d3rlpy-iql/s0"]
+    assert not list(dest.glob("runs/**/policy.safetensors"))  # never the policies

@@ -1,0 +1,109 @@
+"""Does a variant beat the paper's BAIL? Issue 13's rule, computed from a sweep's runs.
+
+    python experiments/compare_selectors.py SWEEP [--reference bail-paper] [--out FILE.md]
+
+For every batch of the sweep and every variant (``runs/<batch>/<variant>/s<seed>``, bail's and
+``bench/d3rlpy_offline.py``'s alike), the mean over seeds of two figures of ``bail report``: the
+return at the last evaluation (the paper's Table 1) and each run's mean over the second half of
+training (steadier). Beside each, its relative difference from the reference variant on the same
+batch, (x − x_ref) / |x_ref|, then the mean of those differences over the batches and the worst.
+
+A variant is *recommended* over the reference when, on every batch of the sweep, both have
+runs, its mean difference is at least +10 % and no batch's is below −10 % (the rule of issue 13);
+a variant without runs on every batch is *incomplete*. The verdict is given for each figure;
+the paper's convention, and the one the README names a selector by, is the last evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+import numpy as np
+
+from bail.errors import BailError
+from bail.experiments.report import Run, read_runs, second_half
+
+GAIN, LOSS = 0.10, -0.10  # at least +10 % on average, no batch below −10 %
+
+
+def fail(message: str) -> NoReturn:
+    """One line on stderr and exit status 2, as the bail command does for bad input."""
+    print(f"compare_selectors: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def means(runs: list[Run], figure: str) -> dict[tuple[str, str], tuple[float, int]]:
+    """(batch, variant) → (mean over its runs of the figure, number of runs); ``figure`` is
+    ``"last"`` (the last evaluation's return) or ``"late"`` (the second-half mean)."""
+    values: dict[tuple[str, str], list[float]] = {}
+    for r in runs:
+        x = float(r.returns[-1]) if figure == "last" else second_half(r.updates, r.returns)[0]
+        values.setdefault((r.batch, r.algo), []).append(x)
+    return {key: (float(np.mean(v)), len(v)) for key, v in values.items()}
+
+
+def verdict(relative: list[float | None]) -> tuple[float | None, float | None, str]:
+    """Mean and worst of a variant's relative differences over the batches, and the rule's
+    verdict: ``recommended``, ``not recommended``, or ``incomplete`` if a batch has no value."""
+    if not relative or any(d is None for d in relative):
+        return None, None, "incomplete"
+    d = np.array(relative, np.float64)
+    ok = d.mean() >= GAIN and d.min() >= LOSS
+    return float(d.mean()), float(d.min()), "recommended" if ok else "not recommended"
+
+
+def pct(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:+.1f} %"
+
+
+def table(runs: list[Run], figure: str, reference: str) -> str:
+    """The markdown table of one figure: a row per variant, a column per batch."""
+    m = means(runs, figure)
+    batches = sorted({b for b, _ in m})
+    variants = [reference] + sorted({v for _, v in m} - {reference})
+    rows = ["| variant | " + " | ".join(batches) + " | mean | worst | verdict |",
+            "|---" * (len(batches) + 4) + "|"]
+    for v in variants:
+        cells, relative = [], []
+        for b in batches:
+            if (b, v) not in m:
+                cells.append("—")
+                relative.append(None)
+                continue
+            x, n = m[b, v]
+            ref = m.get((b, reference))
+            d = None if ref is None or ref[0] == 0 else (x - ref[0]) / abs(ref[0])
+            relative.append(d)
+            cells.append(f"{x:.1f} ({n})" + ("" if v == reference else f" {pct(d)}"))
+        mean, worst, say = verdict(relative) if v != reference else (None, None, "reference")
+        rows.append(f"| {v} | " + " | ".join(cells) + f" | {pct(mean)} | {pct(worst)} | {say} |")
+    return "\n".join(rows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("sweep", type=Path)
+    ap.add_argument("--reference", default="bail-paper", help="the variant the others are measured against")
+    ap.add_argument("--out", type=Path, help="also write the tables to this markdown file")
+    args = ap.parse_args()
+    try:
+        runs = read_runs(args.sweep.expanduser())
+    except BailError as e:
+        fail(str(e))
+    if not runs:
+        fail(f"{args.sweep}: no finished runs under runs/<batch>/<variant>/s<seed>")
+    if args.reference not in {r.algo for r in runs}:
+        fail(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
+    text = (f"# Against {args.reference}: mean over seeds (runs), and the difference from {args.reference}\n\n"
+            "## Return at the last evaluation\n\n" + table(runs, "last", args.reference) + "\n\n"
+            "## Mean over the second half of training\n\n" + table(runs, "late", args.reference) + "\n")
+    print(text, end="")
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
