@@ -8,15 +8,17 @@ return at the last evaluation (the paper's Table 1) and each run's mean over the
 training (steadier). Beside each, its relative difference from the reference variant on the same
 batch, (x − x_ref) / |x_ref|, then the mean of those differences over the batches and the worst.
 
-A variant is *recommended* over the reference when, on every batch of the sweep, both have
-runs, its mean difference is at least +10 % and no batch's is below −10 % (the rule of issue 13);
-a variant without runs on every batch is *incomplete*. The verdict is given for each figure;
-the paper's convention, and the one the README names a selector by, is the last evaluation.
+A variant is *recommended* over the reference when, on every batch of the sweep (those its
+``sweep.json`` names, or else those with runs), both have runs, its mean difference is at least
++10 % and no batch's is below −10 % (the rule of issue 13); a variant without runs on every
+batch is *incomplete*. The verdict is given for each figure; the paper's convention, and the one
+the README names a selector by, is the last evaluation.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -24,6 +26,7 @@ from typing import NoReturn
 import numpy as np
 
 from bail.errors import BailError
+from bail.experiments.grid import sweep_from_spec
 from bail.experiments.report import Run, read_runs, second_half
 
 GAIN, LOSS = 0.10, -0.10  # at least +10 % on average, no batch below −10 %
@@ -59,10 +62,20 @@ def pct(x: float | None) -> str:
     return "—" if x is None else f"{100 * x:+.1f} %"
 
 
-def table(runs: list[Run], figure: str, reference: str) -> str:
+def sweep_batches(sweep: Path) -> list[str]:
+    """The batch names the sweep's ``sweep.json`` defines (none without one)."""
+    path = sweep / "sweep.json"
+    if not path.is_file():
+        return []
+    try:
+        return list(sweep_from_spec(json.loads(path.read_text()), sweep).batch_sources)
+    except ValueError as e:  # JSONDecodeError
+        fail(f"{path}: not readable ({e})")
+
+
+def table(runs: list[Run], batches: list[str], figure: str, reference: str) -> str:
     """The markdown table of one figure: a row per variant, a column per batch."""
     m = means(runs, figure)
-    batches = sorted({b for b, _ in m})
     variants = [reference] + sorted({v for _, v in m} - {reference})
     rows = ["| variant | " + " | ".join(batches) + " | mean | worst | verdict |",
             "|---" * (len(batches) + 4) + "|"]
@@ -89,8 +102,10 @@ def main() -> None:
     ap.add_argument("--reference", default="bail-paper", help="the variant the others are measured against")
     ap.add_argument("--out", type=Path, help="also write the tables to this markdown file")
     args = ap.parse_args()
+    sweep = args.sweep.expanduser()
     try:
-        runs = read_runs(args.sweep.expanduser())
+        runs = read_runs(sweep)
+        batches = sorted(set(sweep_batches(sweep)) | {r.batch for r in runs})
     except BailError as e:
         fail(str(e))
     if not runs:
@@ -98,8 +113,8 @@ def main() -> None:
     if args.reference not in {r.algo for r in runs}:
         fail(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
     text = (f"# Against {args.reference}: mean over seeds (runs), and the difference from {args.reference}\n\n"
-            "## Return at the last evaluation\n\n" + table(runs, "last", args.reference) + "\n\n"
-            "## Mean over the second half of training\n\n" + table(runs, "late", args.reference) + "\n")
+            "## Return at the last evaluation\n\n" + table(runs, batches, "last", args.reference) + "\n\n"
+            "## Mean over the second half of training\n\n" + table(runs, batches, "late", args.reference) + "\n")
     print(text, end="")
     if args.out:
         args.out.write_text(text)

@@ -104,3 +104,17 @@ def test_export_copies_finished_bail_cells_and_d3rlpy_runs(tmp_path):
     assert sorted(p.parent.relative_to(dest).as_posix() for p in dest.glob("runs/*/*/s*/metrics.csv")) == [
         "runs/A/bail/s0", "runs/A/d3rlpy-iql/s0"]
     assert not list(dest.glob("runs/**/policy.safetensors"))  # never the policies
+
+
+def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path):
+    # runs on A and B only, but sweep.json defines a third batch C: no verdict yet
+    spec = {"name": "t", "algos": ["bail"],
+            "batches": [{"env": "Hopper-v5", "dataset": "shipped", "name": n} for n in "ABC"]}
+    (tmp_path / "sweep.json").write_text(json.dumps(spec))
+    for batch in "AB":
+        lay_run(tmp_path, batch, "bail-paper", 0, [100.0] * 2)
+        lay_run(tmp_path, batch, "ens-min", 0, [150.0] * 2)
+    r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path],
+                       capture_output=True, text=True, check=True)
+    assert "| variant | A | B | C | mean | worst | verdict |" in r.stdout
+    assert "| ens-min | 150.0 (1) +50.0 % | 150.0 (1) +50.0 % | — | — | — | incomplete |" in r.stdout
