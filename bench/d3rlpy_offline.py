@@ -132,10 +132,11 @@ def protocol(args: argparse.Namespace) -> None:
     try:
         spec = json.loads((args.sweep / "sweep.json").read_text())
         train = spec.get("train", {})
+        given = (("seeds", spec.get("seeds", [0])), ("updates", train.get("updates")),
+                 ("eval_every", train.get("eval_every")), ("episodes", train.get("eval_episodes")))
     except (OSError, ValueError, AttributeError) as e:
         fail(f"{args.sweep}: no readable sweep.json ({type(e).__name__}: {e})")
-    for arg, value in (("seeds", spec.get("seeds", [0])), ("updates", train.get("updates")),
-                       ("eval_every", train.get("eval_every")), ("episodes", train.get("eval_episodes"))):
+    for arg, value in given:
         if getattr(args, arg) is None:
             if value is None:
                 fail(f"{args.sweep}/sweep.json gives no {arg}: pass --{arg.replace('_', '-')}")
