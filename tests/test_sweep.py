@@ -168,6 +168,16 @@ start_steps = 100
                for s in (0, 1))
 
 
+def test_a_collection_cell_run_alone_stores_its_batch_attributes(tmp_path):
+    from bail.experiments.worker import run_cell
+    sweep = sweep_from_spec({"algos": ["bc"], "batches": [{"env": "Hopper-v5", "steps": 300, "start_steps": 100}]},
+                            tmp_path)
+    ok, summary, _ = run_cell(sweep.collect[0])
+    assert ok, summary
+    info = json.loads((tmp_path / "batches" / "Hopper-v5-ddpg-sigma0.5-b0.json").read_text())
+    assert info["transitions"] == 300 and info["agent"] == "ddpg" and "final_policy_mean" in info
+
+
 def test_killed_sweep_resumes_without_redoing_finished_cells(tiny_h5, tmp_path):
     toml_lines = ['name = "k"', "seeds = [0, 1, 2, 3]", 'algos = ["bc"]', "[train]", "updates = 400",
                   "eval_every = 100", "eval_episodes = 1", "[[batches]]", 'env = "Hopper-v5"',
@@ -271,13 +281,15 @@ name = "tiny"
 
 def test_cells_are_scheduled_batch_by_batch_costliest_first(tmp_path):
     from bail.experiments.runner import _schedule
-    s = {"algos": ["bc", "bcq"], "batches": [{"env": "Hopper-v5", "steps": 500}, {"env": "Walker2d-v5", "steps": 500}]}
+    s = {"algos": ["bc", "bail-critic", "ens", "bcq"],
+         "variants": {"ens": {"algo": "bail", "selection": {"envelope": {"ensemble": 5}}}},
+         "batches": [{"env": "Hopper-v5", "steps": 500}, {"env": "Walker2d-v5", "steps": 500}]}
     sweep = sweep_from_spec(s, tmp_path)
     cells = sorted([*sweep.train, *sweep.collect], key=_schedule(sweep))
+    # a BCQ update ≈ 20 BC updates; five envelopes ≈ 4 cells of one; the critic ≈ 2 (runner.py)
     assert [c.label for c in cells] == [
-        "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s0",
-        "train Hopper-v5-ddpg-sigma0.5-b0/bc/s0", "collect Walker2d-v5-ddpg-sigma0.5-b0",
-        "train Walker2d-v5-ddpg-sigma0.5-b0/bcq/s0", "train Walker2d-v5-ddpg-sigma0.5-b0/bc/s0"]
+        f"{kind} {env}-v5-ddpg-sigma0.5-b0{variant}" for env in ("Hopper", "Walker2d") for kind, variant in
+        [("collect", ""), ("train", "/bcq/s0"), ("train", "/ens/s0"), ("train", "/bail-critic/s0"), ("train", "/bc/s0")]]
 
 
 def test_interquartile_mean_and_its_interval():

@@ -29,8 +29,18 @@ BACKENDS = ("local", "ray")
 LOCK_FILE = "sweep.lock"  # held by the sweep running in a directory
 RETRIES = 3  # runs of a cell whose worker process died (local pool or Ray), after the first
 # Rough cost of a training cell relative to a BC-based one (one core: a BCQ update takes about
-# 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations).
-UPDATE_COST = {"bcq": 20.0, "progressive": 5.0}
+# 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations;
+# bail-critic's cells took 111-136 s against bail's 59-84 s in docs/results/beyond).
+UPDATE_COST = {"bcq": 20.0, "progressive": 5.0, "bail-critic": 2.0}
+# An ensemble of N envelopes costs about 0.8 N single-envelope cells (N = 5: 269-301 s against
+# 59-84 s at 20 k updates in docs/results/beyond, where the envelope fit dominates).
+ENSEMBLE_MEMBER_COST = 0.8
+
+
+def _cost(cell: TrainCell) -> float:
+    """A training cell's rough cost relative to a BC-based one, from its algorithm and ensemble size."""
+    n = cell.config.selection.envelope.ensemble
+    return UPDATE_COST.get(cell.config.algo, 1.0) * max(1.0, ENSEMBLE_MEMBER_COST * n)
 
 
 def _schedule(sweep: Sweep) -> Callable[[CollectCell | TrainCell], tuple]:
@@ -43,7 +53,7 @@ def _schedule(sweep: Sweep) -> Callable[[CollectCell | TrainCell], tuple]:
     def key(cell: CollectCell | TrainCell) -> tuple:
         if isinstance(cell, CollectCell):
             return rank[cell.batch], 0, 0.0
-        return rank[cell.batch], 1, -UPDATE_COST.get(cell.config.algo, 1.0)
+        return rank[cell.batch], 1, -_cost(cell)
     return key
 
 
@@ -324,7 +334,6 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
                 failed.append((cell.label, summary))
             if isinstance(cell, CollectCell):
                 if ok:
-                    write_json(batch_info_path(out, cell.batch), batch_info(cell.batch, str(cell.path)))
                     ready += [t for t in waiting if t.needs == cell.batch]
                     ready.sort(key=schedule)
                 else:

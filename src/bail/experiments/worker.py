@@ -35,9 +35,14 @@ def run_cell(cell) -> tuple[bool, str, float]:
 
 
 def _collect(cell) -> str:
+    """Collect the batch, then store its attributes beside it (``<batch>.json``, what the report
+    reads), so that a cell run without :func:`run_sweep` leaves the same files."""
     from bail.collect import collect_to_file
+    from bail.experiments.runner import batch_info
+    from bail.files import write_json
 
     batch = collect_to_file(cell.config, cell.path, resume=True, progress=False)
+    write_json(cell.path.with_suffix(".json"), batch_info(cell.batch, str(cell.path)))
     return (f"{len(batch)} transitions, final policy {batch.attrs['final_policy_mean']:.1f} ± "
             f"{batch.attrs['final_policy_std']:.1f}")
 
