@@ -169,7 +169,7 @@ def test_values_out_of_range_are_one_line(tmp_path, capsys, option, value, messa
 
 # --- resume -------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("algo", ["bc", "bail", "bail-critic"])
+@pytest.mark.parametrize("algo", ["bc", "bail", "bail-weighted"])
 def test_resume_with_more_updates_equals_the_longer_run(tiny_h5, tmp_path, capsys, algo):
     common = ["--dataset", str(tiny_h5), "--algo", algo, "--eval-every", "20", "--episodes", "1", "--quiet",
               "--selection.envelope.max-epochs", "2"]
@@ -235,7 +235,7 @@ def test_sweep_train_and_variants_take_any_train_config_key(tmp_path):
     ({"train": {"bc": {"batchsize": 2}}}, "[train]: unknown key 'bc.batchsize'"),
     ({"train": {"seed": 1}}, "[train]: seed is set by the sweep"),
     ({"algos": ["bail", "nope"]}, "got unknown 'nope'"),
-    ({"variants": {"x": {"algo": "nope"}}}, "[variants.x]: algo must be one of bail, bail-td, bc, highest, recent, bail-weighted, bail-critic, bcq, progressive, got 'nope'"),
+    ({"variants": {"x": {"algo": "nope"}}}, "[variants.x]: algo must be one of bail, bail-td, bc, highest, recent, bail-weighted, bcq, progressive, got 'nope'"),
     ({"variants": {"x": {"algo": "bail", "bc": {"lr": "fast"}}}}, "[variants.x]: bc.lr must be a number"),
     ({"variants": {"x": {"algo": "bail", "clip": False, "selection": {"envelope": {"clip": True}}}}},
      "clip and selection.envelope.clip"),

@@ -281,15 +281,15 @@ name = "tiny"
 
 def test_cells_are_scheduled_batch_by_batch_costliest_first(tmp_path):
     from bail.experiments.runner import _schedule
-    s = {"algos": ["bc", "bail-critic", "ens", "bcq"],
+    s = {"algos": ["bc", "progressive", "ens", "bcq"],
          "variants": {"ens": {"algo": "bail", "selection": {"envelope": {"ensemble": 5}}}},
          "batches": [{"env": "Hopper-v5", "steps": 500}, {"env": "Walker2d-v5", "steps": 500}]}
     sweep = sweep_from_spec(s, tmp_path)
     cells = sorted([*sweep.train, *sweep.collect], key=_schedule(sweep))
-    # a BCQ update ≈ 20 BC updates; five envelopes ≈ 4 cells of one; the critic ≈ 2 (runner.py)
+    # a BCQ update ≈ 20 BC updates; five envelopes ≈ 4 cells of one; progressive ≈ 5 (runner.py)
     assert [c.label for c in cells] == [
         f"{kind} {env}-v5-ddpg-sigma0.5-b0{variant}" for env in ("Hopper", "Walker2d") for kind, variant in
-        [("collect", ""), ("train", "/bcq/s0"), ("train", "/ens/s0"), ("train", "/bail-critic/s0"), ("train", "/bc/s0")]]
+        [("collect", ""), ("train", "/bcq/s0"), ("train", "/progressive/s0"), ("train", "/ens/s0"), ("train", "/bc/s0")]]
 
 
 def test_interquartile_mean_and_its_interval():

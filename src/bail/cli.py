@@ -205,9 +205,6 @@ def cmd_train(args) -> None:
     print(f"run directory: {result.out} ({time.perf_counter() - tic:.0f} s)")
     if config.algo in ("bcq", "progressive"):
         print(f"trained on {result.selected} state-action pairs")
-    elif config.algo == "bail-critic":
-        print(f"selected {result.selected} of the batch's state-action pairs for imitation; the critic learned "
-              "from all of them")
     else:
         print(f"selected {result.selected} of the batch's state-action pairs for imitation")
     last = result.metrics[-1]

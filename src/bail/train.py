@@ -46,7 +46,6 @@ from bail.algos.bail import (
     select_pairs,
 )
 from bail.algos.bcq import BCQConfig, BCQPolicy, bcq_program
-from bail.algos.critic import CriticConfig, critic_program
 from bail.algos.progressive import ProgressiveConfig, progressive_program
 from bail.config import check_ranges
 from bail.data import Batch, load_batch, validate_batch
@@ -94,7 +93,6 @@ class TrainConfig:
         bc: behavioural cloning settings (BCConfig)
         bcq: BCQ settings (BCQConfig)
         progressive: progressive BAIL settings (ProgressiveConfig)
-        critic: the critic of bail-critic (CriticConfig)
     """
 
     dataset: str | None = None
@@ -109,7 +107,6 @@ class TrainConfig:
     bc: BCConfig = field(default_factory=BCConfig)
     bcq: BCQConfig = field(default_factory=BCQConfig)
     progressive: ProgressiveConfig = field(default_factory=ProgressiveConfig)
-    critic: CriticConfig = field(default_factory=CriticConfig)
 
     def __post_init__(self) -> None:
         check_ranges(self, positive=("updates", "eval_every", "eval_episodes"), nonnegative=("seed",))
@@ -118,7 +115,7 @@ class TrainConfig:
 def config_from_dict(d: dict) -> TrainConfig:
     """Rebuild a TrainConfig from its config.json form (extra keys, such as resolved paths, ignored)."""
     nested = {"selection": SelectionConfig, "envelope": EnvelopeConfig, "bc": BCConfig,
-              "bcq": BCQConfig, "progressive": ProgressiveConfig, "critic": CriticConfig}
+              "bcq": BCQConfig, "progressive": ProgressiveConfig}
 
     def build(cls, values):
         kwargs = {}
@@ -405,10 +402,6 @@ def _program(config: TrainConfig, batch: Batch, low: np.ndarray, high: np.ndarra
                                    config.selection.fraction, config.progressive,
                                    config.selection.envelope, config.bc), len(batch), None
     mask, weights, saved_seconds = _selection(config, batch, out, progress, resume, start, title)
-    if config.algo == "bail-critic":
-        program = critic_program(batch.observations, batch.actions, batch.rewards, batch.next_observations,
-                                 batch.terminals, mask, low, high, config.critic, config.bc)
-        return program, int(mask.sum()), saved_seconds
     program = bc_program(aligned_rows(batch.observations, mask), aligned_rows(batch.actions, mask),
                          low, high, config.bc, None if weights is None else weights[mask])
     return program, int(mask.sum()), saved_seconds

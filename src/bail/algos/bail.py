@@ -26,7 +26,7 @@ from bail.selection import (
 
 # Command-line algorithm name → selection rule (docs/design.md §4.4).
 SELECTION_OF = {"bail": "border", "bail-td": "td", "bc": "all", "highest": "highest", "recent": "recent",
-                "bail-weighted": "weighted", "bail-critic": "border"}
+                "bail-weighted": "weighted"}
 
 
 @dataclass(frozen=True)

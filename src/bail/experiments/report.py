@@ -29,10 +29,10 @@ FIGURES = (  # file, what the paper calls it, algorithms compared (drawn when at
     ("ablation_augmentation.png", "Figure 6: augmentation ablation", ("bail", "no-augment")),
     ("bail_td_vs_border.png", "Figure 4: BAIL-TD", ("bail", "bail-td")),
 )
+# Figure legends; other variants keep their names.
 LABELS = {"bail": "BAIL", "bail-td": "BAIL-TD", "bc": "BC", "bcq": "BCQ", "highest": "Highest returns",
           "recent": "Recent data", "progressive": "Progressive BAIL", "no-clip": "BAIL, no clipping",
-          "no-augment": "BAIL, no augmentation", "bail-weighted": "BAIL, weighted imitation",
-          "bail-critic": "BAIL with a critic"}  # figure legends; other variants keep their names
+          "no-augment": "BAIL, no augmentation", "bail-weighted": "BAIL, weighted imitation"}
 
 
 @dataclass

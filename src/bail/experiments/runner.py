@@ -29,9 +29,8 @@ BACKENDS = ("local", "ray")
 LOCK_FILE = "sweep.lock"  # held by the sweep running in a directory
 RETRIES = 3  # runs of a cell whose worker process died (local pool or Ray), after the first
 # Rough cost of a training cell relative to a BC-based one (one core: a BCQ update takes about
-# 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations;
-# bail-critic's cells took 111-136 s against bail's 59-84 s in docs/results/beyond).
-UPDATE_COST = {"bcq": 20.0, "progressive": 5.0, "bail-critic": 2.0}
+# 30 ms, a progressive iteration 8 ms, a BC update 0.8 ms plus the envelope fit and evaluations).
+UPDATE_COST = {"bcq": 20.0, "progressive": 5.0}
 # An ensemble of N envelopes costs about 0.8 N single-envelope cells (N = 5: 269-301 s against
 # 59-84 s at 20 k updates in docs/results/beyond, where the envelope fit dominates).
 ENSEMBLE_MEMBER_COST = 0.8
