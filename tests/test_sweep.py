@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -212,14 +213,15 @@ def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
     assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
 
 
-@pytest.mark.parametrize("name", ["paper", "paper_cpu", "quick", "low_noise", "beyond"])
-def test_shipped_experiment_configs_parse(name, tmp_path):
-    from pathlib import Path
+EXPERIMENTS = sorted(p.stem for p in (Path(__file__).parent.parent / "experiments").glob("*.toml"))
 
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_shipped_experiment_configs_parse(name, tmp_path):
     from bail.experiments.grid import read_sweep
     sweep = read_sweep(Path(__file__).parent.parent / "experiments" / f"{name}.toml", tmp_path)
     assert sweep.name == name and sweep.train
-    assert {t.variant for t in sweep.train} >= {"bail", "bc", "bcq" if name != "beyond" else "ens-min"}
+    assert {t.variant for t in sweep.train} >= {"bail", "bc", "ens-min" if name.startswith("beyond") else "bcq"}
 
 
 def test_bad_inputs_to_sweep_and_report_fail_in_one_line_and_write_nothing(tmp_path, capsys):
