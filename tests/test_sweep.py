@@ -213,13 +213,13 @@ def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
     assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
 
 
-EXPERIMENTS = sorted(p.stem for p in (Path(__file__).parent.parent / "experiments").glob("*.toml"))
+EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("*.toml"))
 
 
-@pytest.mark.parametrize("name", EXPERIMENTS)
-def test_shipped_experiment_configs_parse(name, tmp_path):
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=[p.stem for p in EXPERIMENTS])
+def test_shipped_experiment_configs_parse(path, tmp_path):
     from bail.experiments.grid import read_sweep
-    sweep = read_sweep(Path(__file__).parent.parent / "experiments" / f"{name}.toml", tmp_path)
+    sweep, name = read_sweep(path, tmp_path), path.stem
     assert sweep.name == name and sweep.train
     assert {t.variant for t in sweep.train} >= {"bail", "bc", "ens-min" if name.startswith("beyond") else "bcq"}
 
