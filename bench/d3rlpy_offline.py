@@ -84,8 +84,17 @@ def make(algo: str, updates: int):
     raise ValueError(f"unknown algorithm {algo!r}")  # --algos has its choices
 
 
+def evaluation_seed(seed: int) -> int:
+    """The environment seed of the first evaluation episode of a run of ``seed``: bail's own
+    (``bail.seeds.evaluation_seed``), so that d3rlpy's runs play the episodes bail's runs of the
+    same seed play. (Runs made before 2026-12-17, as docs/results/beyond's, seeded each
+    evaluation's episodes 1 000 000 + 1 000 · seed + evaluation number + episode; their
+    config.json has no ``evaluation_seed``.)"""
+    return 10_000 * (seed + 1)
+
+
 def evaluate(policy, env: gym.Env, episodes: int, seed: int) -> list[float]:
-    """Undiscounted returns of the deterministic policy on ``episodes`` seeded episodes."""
+    """Undiscounted returns of the deterministic policy on the episodes seeded ``seed``, ``seed`` + 1, …"""
     returns = []
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
@@ -108,15 +117,15 @@ def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args,
     fitter = model.fitter(dataset, n_steps=args.updates, n_steps_per_epoch=args.eval_every, show_progress=False,
                           logger_adapter=NoopAdapterFactory(), save_interval=10**9)
     for epoch, _ in fitter:
-        returns = evaluate(model, env, args.episodes, 1_000_000 + 1000 * seed + epoch)
+        returns = evaluate(model, env, args.episodes, evaluation_seed(seed))
         rows.append({"update": epoch * args.eval_every, "return_mean": float(np.mean(returns)),
                      "return_std": float(np.std(returns))})
         print(f"{batch}/{algo}/s{seed}: update {rows[-1]['update']}: {rows[-1]['return_mean']:.1f}", flush=True)
     out.mkdir(parents=True, exist_ok=True)
     config = {"algo": f"d3rlpy-{algo}", "seed": seed, "updates": args.updates, "eval_every": args.eval_every,
-              "eval_episodes": args.episodes, "dataset": str(dataset_path), "resolved_env_id": env_id,
-              "d3rlpy": d3rlpy.__version__, "settings": "d3rlpy reproductions/offline", "seconds":
-              time.perf_counter() - start}
+              "eval_episodes": args.episodes, "evaluation_seed": evaluation_seed(seed), "dataset": str(dataset_path),
+              "resolved_env_id": env_id, "d3rlpy": d3rlpy.__version__, "settings": "d3rlpy reproductions/offline",
+              "seconds": time.perf_counter() - start}
     (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     tmp = out / "metrics.csv.tmp"
     with open(tmp, "w", newline="") as f:

@@ -280,9 +280,9 @@ def report(r: dict) -> None:
     for name, *cols in rows:
         print(f"{name:34} {cols[0]:>12} {cols[1]:>14} {cols[2]:>10}  {cols[3]}")
     p1, p4, s = r["pipeline_1M"], r["scaling"]["pipeline_4M_memory"], r["scaling"]
-    if "bc_update_s" in r.get("d3rlpy", {}):
-        print(f"d3rlpy {r['d3rlpy']['d3rlpy']} BC update: {r['d3rlpy']['bc_update_s'] * 1e3:.3f} ms "
-              f"({r['d3rlpy']['bc_update_s'] / o['bc_update_s']:.1f}× ours)")
+    if "update_s" in r.get("d3rlpy", {}):
+        print(f"d3rlpy {r['d3rlpy']['d3rlpy']} BC update: {r['d3rlpy']['update_s'] * 1e3:.3f} ms "
+              f"({r['d3rlpy']['update_s'] / o['bc_update_s']:.1f}× ours)")
     print(f"\nBC updates/s: {o['bc_updates_per_s']:.0f}; 5 vmapped seeds: "
           f"{s['bc_5_seeds_vmap_s_per_update'] / o['bc_update_s']:.2f}× the time of one seed")
     print(f"BAIL pipeline on 1 M transitions: {p1['total_s']:.1f} s after a {p1['load_s']:.1f} s load "

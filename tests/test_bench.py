@@ -53,6 +53,12 @@ def test_the_peer_costs_benchmark_runs_on_a_batch_file(tiny, tmp_path):
     assert "td3bc" in out and "core-seconds" in out
 
 
+def test_the_peer_speed_benchmark_runs_on_a_batch_file(tiny, tmp_path):
+    out = run(sys.executable, ROOT / "bench" / "peer_speed.py", "--dataset", tiny, "--updates", "20", "--repeat", "1",
+              cwd=tmp_path)
+    assert "td3bc: bail" in out and "iql: bail" in out
+
+
 def test_the_selection_rules_benchmark_runs_on_a_batch_file(tiny, tmp_path):
     assert "C" in run(sys.executable, ROOT / "bench" / "selection_rules.py", tiny, cwd=tmp_path)
 
