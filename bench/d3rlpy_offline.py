@@ -14,8 +14,8 @@ bail's. A finished run is skipped; an unfinished one starts again (d3rlpy saves 
 pickle, which bail never loads).
 
 Hyper-parameters are those of d3rlpy's own reproduction scripts (``reproductions/offline/
-td3_plus_bc.py`` and ``iql.py``), with IQL's cosine schedule spanning ``--updates``; those scripts
-train for 500 k (TD3+BC) and 1 M (IQL) steps.
+td3_plus_bc.py`` and ``iql.py``), with IQL's cosine schedule spanning ``--updates``; both scripts train for
+500 k steps (IQL's schedule spans them).
 
 Needs d3rlpy in its own virtual environment (``pip install torch==2.13.0 d3rlpy "gymnasium[mujoco]"
 h5py``); it is not a dependency of bail.
@@ -68,19 +68,20 @@ def load(path: Path) -> d3rlpy.dataset.MDPDataset:
 
 
 def make(algo: str, updates: int):
-    """The algorithm with d3rlpy's reproduction settings."""
-    scaler = d3rlpy.preprocessing.StandardObservationScaler()
+    """The algorithm with d3rlpy's reproduction settings: TD3+BC standardises the observations,
+    IQL does not (as neither the authors' IQL nor bail's ``iql`` does). (Before 2026-12-17 this
+    script gave IQL a standard observation scaler too: docs/results/beyond's d3rlpy-iql runs.)"""
     if algo == "td3bc":
         return d3rlpy.algos.TD3PlusBCConfig(
             actor_learning_rate=3e-4, critic_learning_rate=3e-4, batch_size=256, target_smoothing_sigma=0.2,
-            target_smoothing_clip=0.5, alpha=2.5, update_actor_interval=2, observation_scaler=scaler).create("cpu")
+            target_smoothing_clip=0.5, alpha=2.5, update_actor_interval=2,
+            observation_scaler=d3rlpy.preprocessing.StandardObservationScaler()).create("cpu")
     if algo == "iql":
         schedule = d3rlpy.optimizers.CosineAnnealingLRFactory(T_max=updates)
         return d3rlpy.algos.IQLConfig(
             actor_learning_rate=3e-4, critic_learning_rate=3e-4, batch_size=256, weight_temp=3.0, max_weight=100.0,
             expectile=0.7, reward_scaler=d3rlpy.preprocessing.ReturnBasedRewardScaler(multiplier=1000.0),
-            actor_optim_factory=d3rlpy.optimizers.AdamFactory(lr_scheduler_factory=schedule),
-            observation_scaler=scaler).create("cpu")
+            actor_optim_factory=d3rlpy.optimizers.AdamFactory(lr_scheduler_factory=schedule)).create("cpu")
     raise ValueError(f"unknown algorithm {algo!r}")  # --algos has its choices
 
 
