@@ -118,3 +118,45 @@ def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path):
                        capture_output=True, text=True, check=True)
     assert "| variant | A | B | C | mean | worst | verdict |" in r.stdout
     assert "| ens-min | 150.0 (1) +50.0 % | 150.0 (1) +50.0 % | — | — | — | incomplete |" in r.stdout
+
+
+def test_fidelity_compares_by_hand(tmp_path):
+    # td3bc, batch A: bail 100, 120 (mean 110, std 14.1) against d3rlpy 80, 100 (90, 14.1): +22.2 %,
+    # but 20 apart is more than a seed std of 14.1: they do not agree. iql: bail 105 against d3rlpy
+    # 100 (one seed each): +5 %, within 10 %. Over the second half (evaluations 3 and 4) bail's td3bc
+    # runs are (0 + 100) / 2 = 50 and 60 against d3rlpy's 80 and 100: −38.9 %, 35 apart: no.
+    for seed, g in enumerate((100.0, 120.0)):
+        lay_run(tmp_path, "A", "td3bc", seed, [0.0, 0.0, 0.0, g])
+    for seed, g in enumerate((80.0, 100.0)):
+        lay_run(tmp_path, "A", "d3rlpy-td3bc", seed, [g] * 4, policy=False)
+    lay_run(tmp_path, "A", "iql", 0, [105.0] * 4)
+    lay_run(tmp_path, "A", "d3rlpy-iql", 0, [100.0] * 4, policy=False)
+    lay_run(tmp_path, "B", "td3bc", 0, [1.0] * 4)  # no d3rlpy run on B: not compared
+    out, figure = tmp_path / "fidelity.md", tmp_path / "fidelity.png"
+    subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", tmp_path, "--out", out, "--figure", figure],
+                   check=True, capture_output=True)
+    rows = out.read_text().splitlines()
+    assert "| A | td3bc | last evaluation | 110.0 ± 14.1 (2) | 90.0 ± 14.1 (2) | +22.2 % | no |" in rows
+    assert "| A | td3bc | second-half mean | 55.0 ± 7.1 (2) | 90.0 ± 14.1 (2) | -38.9 % | no |" in rows
+    assert "| A | iql | last evaluation | 105.0 (1) | 100.0 (1) | +5.0 % | yes |" in rows
+    assert not any(r.startswith("| B ") for r in rows) and figure.stat().st_size > 0
+
+
+def test_fidelity_agrees_inside_the_seed_spread(tmp_path):
+    # bail 100, 140 (120, std 28.3) against d3rlpy 90, 110 (100, std 14.1): +20 %, but 20 apart is
+    # less than the larger std, 28.3: they agree
+    for seed, (g, h) in enumerate(((100.0, 90.0), (140.0, 110.0))):
+        lay_run(tmp_path, "A", "td3bc", seed, [g] * 2)
+        lay_run(tmp_path, "A", "d3rlpy-td3bc", seed, [h] * 2, policy=False)
+    r = subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", tmp_path], capture_output=True, text=True,
+                       check=True)
+    assert "| A | td3bc | last evaluation | 120.0 ± 28.3 (2) | 100.0 ± 14.1 (2) | +20.0 % | yes |" in r.stdout
+
+
+def test_fidelity_refuses_in_one_line(tmp_path):
+    lay_run(tmp_path, "A", "td3bc", 0, [1.0, 2.0])  # no d3rlpy run to compare with
+    for args in ([tmp_path / "empty"], [tmp_path], [tmp_path, "--out", tmp_path / "runs" / "A" / "td3bc" / "s0" /
+                                                     "metrics.csv" / "x.md"]):
+        r = subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", *args], capture_output=True, text=True)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert r.stderr.startswith("fidelity: ")
