@@ -160,3 +160,16 @@ def test_fidelity_refuses_in_one_line(tmp_path):
         r = subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", *args], capture_output=True, text=True)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
         assert r.stderr.startswith("fidelity: ")
+
+
+def test_d3rlpy_runs_play_the_episodes_bail_runs_of_the_same_seed_play():
+    """bench/d3rlpy_offline.py needs d3rlpy to import: its evaluation_seed is read from its source."""
+    import ast
+
+    from bail.seeds import evaluation_seed
+
+    tree = ast.parse((ROOT / "bench" / "d3rlpy_offline.py").read_text())
+    (node,) = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "evaluation_seed"]
+    scope: dict = {}
+    exec(compile(ast.Module([node], []), "d3rlpy_offline.py", "exec"), scope)
+    assert [scope["evaluation_seed"](s) for s in range(5)] == [evaluation_seed(s) for s in range(5)]
