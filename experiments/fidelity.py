@@ -96,8 +96,9 @@ def draw(compared: dict[str, dict[str, list[Run]]], path: Path) -> None:
                     group = columns[name]
                     n = min(len(r.returns) for r in group)
                     y = np.stack([r.returns[:n] for r in group])
-                    curves[f"{'bail' if index == 0 else 'd3rlpy'} {ours} ({len(group)} seeds)"] = (
-                        group[0].updates[:n], y.mean(0), y.std(0), index)
+                    side = "bail" if index == 0 else "d3rlpy"
+                    label = f"{side} {ours} ({len(group)} seed{'s' * (len(group) > 1)})"
+                    curves[label] = (group[0].updates[:n], y.mean(0), y.std(0), index)
                 panels[f"{batch}: {ours}"] = curves
     plot_curves(panels, {}, path, "bail against d3rlpy 2.8.1; mean ± std over seeds")
 
