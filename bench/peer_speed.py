@@ -18,21 +18,22 @@ import argparse
 import json
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
 
-def bail_update_seconds(name: str, dataset: str | None, updates: int, repeat: int) -> float:
-    """Seconds per update of the registered algorithm ``name``'s program on the batch."""
+def bail_update_seconds(name: str, prepared: tuple, updates: int, repeat: int) -> float:
+    """Seconds per update of the registered algorithm ``name``'s program on the batch
+    (``prepared``: :func:`bail.train.prepare_batch`'s batch, env id and action bounds)."""
     import jax
 
     from bail.algos.registry import algorithm
-    from bail.train import prepare_batch
 
     spec = algorithm(name)
-    batch, _, low, high = prepare_batch(dataset, None)
+    batch, _, low, high = prepared
     program = spec.program(spec.defaults(), batch, low, high, None)
     run = jax.jit(program.run, static_argnames="n")
     state, key = program.init(jax.random.key(0)), jax.random.key(1)
@@ -64,12 +65,18 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=2000, help="updates per timed stretch")
     p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args()
-    from bail.train import shipped_batch_path
+    from bail.errors import BailError
+    from bail.train import prepare_batch, shipped_batch_path
 
     dataset = args.dataset or str(shipped_batch_path())
+    try:
+        prepared = prepare_batch(dataset, None)
+    except BailError as e:
+        print(f"peer_speed: {e}", file=sys.stderr)  # one line and exit 2, before any timing
+        raise SystemExit(2) from None
     print(f"{Path(dataset).name}, {len(os.sched_getaffinity(0))} core(s), {args.updates} updates a stretch")
     for name in args.algos:
-        ours = bail_update_seconds(name, dataset, args.updates, args.repeat)
+        ours = bail_update_seconds(name, prepared, args.updates, args.repeat)
         line = f"{name:>6}: bail {ours * 1e3:.2f} ms an update"
         if args.d3rlpy_python:
             theirs = d3rlpy_update_seconds(args.d3rlpy_python, name, dataset, args.updates)

@@ -38,13 +38,16 @@ def fail(message: str) -> NoReturn:
     raise SystemExit(2)
 
 
+def figure_of(run: Run, figure: str) -> float:
+    """``"last"``: the return at the run's last evaluation; ``"late"``: its second-half mean."""
+    return float(run.returns[-1]) if figure == "last" else second_half(run.updates, run.returns)[0]
+
+
 def means(runs: list[Run], figure: str) -> dict[tuple[str, str], tuple[float, int]]:
-    """(batch, variant) → (mean over its runs of the figure, number of runs); ``figure`` is
-    ``"last"`` (the last evaluation's return) or ``"late"`` (the second-half mean)."""
+    """(batch, variant) → (mean over its runs of the figure (:func:`figure_of`), number of runs)."""
     values: dict[tuple[str, str], list[float]] = {}
     for r in runs:
-        x = float(r.returns[-1]) if figure == "last" else second_half(r.updates, r.returns)[0]
-        values.setdefault((r.batch, r.algo), []).append(x)
+        values.setdefault((r.batch, r.algo), []).append(figure_of(r, figure))
     return {key: (float(np.mean(v)), len(v)) for key, v in values.items()}
 
 

@@ -24,11 +24,12 @@ from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
+from compare_selectors import figure_of
 
 from bail.errors import BailError
 from bail.files import check_writable, write_text
 from bail.plots import plot_curves
-from bail.report import Run, read_runs, second_half
+from bail.report import Run, read_runs
 
 PAIRS = (("td3bc", "d3rlpy-td3bc"), ("iql", "d3rlpy-iql"))
 WITHIN = 0.10
@@ -38,11 +39,6 @@ def fail(message: str) -> NoReturn:
     """One line on stderr and exit status 2, as the bail command does for bad input."""
     print(f"fidelity: {message}", file=sys.stderr)
     raise SystemExit(2)
-
-
-def figure_of(run: Run, figure: str) -> float:
-    """``"last"``: the return at the run's last evaluation; ``"late"``: its second-half mean."""
-    return float(run.returns[-1]) if figure == "last" else second_half(run.updates, run.returns)[0]
 
 
 def spread(values: list[float]) -> tuple[float, float | None]:

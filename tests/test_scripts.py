@@ -173,3 +173,12 @@ def test_d3rlpy_runs_play_the_episodes_bail_runs_of_the_same_seed_play():
     scope: dict = {}
     exec(compile(ast.Module([node], []), "d3rlpy_offline.py", "exec"), scope)
     assert [scope["evaluation_seed"](s) for s in range(5)] == [evaluation_seed(s) for s in range(5)]
+
+
+def test_peer_speed_refuses_a_bad_batch_in_one_line(tmp_path):
+    (tmp_path / "bad.h5").write_text("not hdf5")
+    for path in (tmp_path / "missing.h5", tmp_path / "bad.h5"):
+        r = subprocess.run([sys.executable, ROOT / "bench/peer_speed.py", "--dataset", path],
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("peer_speed: ")
