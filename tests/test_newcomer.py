@@ -4,8 +4,10 @@ import argparse
 import inspect
 import json
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ import bail.sweep.runner
 import bail.train
 from bail.cli import build_parser, main
 from bail.data import save_batch
+from bail.host import ISA
 
 SHORT = ["--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet"]
 FAST_FIT = ["--selection.envelope.hidden", "32", "--selection.envelope.max-updates", "40",
@@ -130,6 +133,10 @@ def test_a_run_loads_as_a_policy_and_records_what_decides_its_numbers(tiny_h5, t
     assert policy(np.zeros((2, 11), np.float32)).shape == (2, 3)
     versions = json.loads((run / "config.json").read_text())["versions"]
     assert versions["cores"] == len(os.sched_getaffinity(0)) and versions["jax"] and versions["mujoco"]
+    cpuinfo = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").is_file() else ""
+    if names := re.findall(r"^model name\s*:\s*(.*)$", cpuinfo, re.M):
+        flags = re.search(r"^flags\s*:(.*)$", cpuinfo, re.M).group(1).split()
+        assert versions["cpu"] == names[0] and versions["isa"] == [f for f in ISA if f in flags]
     out = run_ok(["info", str(run)], capsys)
     assert "algorithm:        bc" in out and f"mujoco      {versions['mujoco']}" in out
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import sys
 import time
 import warnings
@@ -22,6 +21,7 @@ from tqdm import tqdm
 from bail import __version__, cache
 from bail.config import check_ranges
 from bail.errors import BailError, ConfigError
+from bail.host import host
 from bail.memory import aligned_empty, release_freed_memory, to_device
 from bail.nets import Params, device_states, flatten_params, init_mlp, mlp, mlp_numpy, to_numpy, unflatten_params
 from bail.seeds import envelope_streams
@@ -544,12 +544,11 @@ AFTER_FIT = ("clip", "clip_window", "ensemble_rule")
 
 def _fit_inputs(cfg: EnvelopeConfig, seed: int) -> dict:
     """Everything besides the states and returns that a fit's bits depend on: its settings, the
-    seed, the code of the fit and the numerical libraries, and the devices and cores (XLA's CPU
-    reductions can differ with the thread count)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    seed, the code of the fit and the numerical libraries, the devices and the host (bail.host:
+    XLA's CPU code differs with the instruction set, its reductions with the thread count)."""
     return {"fit": {k: v for k, v in asdict(cfg).items() if k not in AFTER_FIT}, "seed": seed,
             "code": FIT_CODE, "bail": __version__, "jax": jax.__version__, "numpy": np.__version__,
-            "optax": optax.__version__, "devices": [str(d) for d in jax.devices()], "cores": cores}
+            "optax": optax.__version__, "devices": [str(d) for d in jax.devices()], **host()}
 
 
 def _keep_fit(key: str, members: list[Envelope], done: int, budget: int) -> None:

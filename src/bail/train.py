@@ -51,6 +51,7 @@ from bail.envs import env_spaces
 from bail.errors import BailError, CheckpointError, ConfigError, WriteError
 from bail.evaluate import evaluate
 from bail.files import check_writable, write_json, write_text
+from bail.host import host
 from bail.loggers import TensorBoardLogger
 from bail.loop import TrainState, run_program
 from bail.memory import release_freed_memory
@@ -66,9 +67,8 @@ EVAL_FIELDS = ("update", "return_mean", "return_std", "normalized_mean", "normal
 
 def versions() -> dict[str, Any]:
     """What decides a run's numbers besides its settings and data: the versions of Python, bail
-    and the libraries it computes with, JAX's devices and the cores the process may use (a run
-    is deterministic for its seed on the same number of cores)."""
-    import os
+    and the libraries it computes with, JAX's devices and the host (bail.host: a run is
+    deterministic for its seed on the same CPU and number of cores)."""
     import platform
     from importlib import metadata
 
@@ -79,10 +79,9 @@ def versions() -> dict[str, Any]:
             return metadata.version(package)
         except metadata.PackageNotFoundError:
             return None
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return {"python": platform.python_version(), "bail": bail.__version__,
             **{p: version(p) for p in ("jax", "jaxlib", "numpy", "gymnasium", "mujoco")},
-            "devices": [str(d) for d in jax.devices()], "cores": cores, "machine": platform.machine()}
+            "devices": [str(d) for d in jax.devices()], **host()}
 
 
 def shipped_batch_path() -> Path:
