@@ -173,10 +173,10 @@ def test_values_out_of_range_are_one_line(tmp_path, capsys, option, value, messa
 
 @pytest.mark.parametrize("algo", ["bc", "bail", "bail-weighted", "td3bc", "bail-td3bc"])
 def test_resume_with_more_updates_equals_the_longer_run(tiny_h5, tmp_path, capsys, algo):
-    small = {"selection.envelope.max_epochs": "2", "td3bc.hidden": "32"}  # what the algorithm reads of these
+    small = {"selection.envelope.max_epochs": ["2"], "td3bc.hidden": ["32", "32"]}  # those the algorithm reads
     common = ["--dataset", str(tiny_h5), "--algo", algo, "--eval-every", "20", "--episodes", "1", "--quiet",
-              *(a for key, value in small.items() if algorithm(algo).reads_path(key)
-                for a in (f"--{key.replace('_', '-')}", value, *([value] if key.endswith("hidden") else [])))]
+              *(a for key, values in small.items() if algorithm(algo).reads_path(key)
+                for a in (f"--{key.replace('_', '-')}", *values))]
     short, long = tmp_path / "short", tmp_path / "long"
     run_ok(["train", *common, "--updates", "40", "--out", str(short)], capsys)
     assert len((short / "metrics.csv").read_text().splitlines()) == 3

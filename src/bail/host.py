@@ -2,7 +2,7 @@
 instruction set and may split a CPU reduction over the cores the process may use, so a run, a fit
 or a collection is deterministic for its seed on the same CPU and number of cores, not across
 machines (docs/reliability.md: the same collection on an Intel Xeon with AVX-512 and on an AMD
-EPYC without it parts after its first evaluation)."""
+EPYC without it differ from the first evaluation on)."""
 
 from __future__ import annotations
 
