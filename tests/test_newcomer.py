@@ -139,6 +139,8 @@ def test_a_run_loads_as_a_policy_and_records_what_decides_its_numbers(tiny_h5, t
         assert versions["cpu"] == names[0] and versions["isa"] == [f for f in ISA if f in flags]
     out = run_ok(["info", str(run)], capsys)
     assert "algorithm:        bc" in out and f"mujoco      {versions['mujoco']}" in out
+    if versions["isa"]:
+        assert f"isa         {' '.join(versions['isa'])}" in out
 
 
 def test_bail_fit_shows_its_arguments():

@@ -88,7 +88,8 @@ def format_run(d: dict[str, Any]) -> str:
     if d["versions"] is None:
         lines.append("versions:         not recorded (a run of an older bail)")
     else:
-        lines += ["versions:"] + [f"  {k:<10}  {v}" for k, v in d["versions"].items()]
+        lines += ["versions:"] + [f"  {k:<10}  {' '.join(map(str, v)) if isinstance(v, list) else v}"
+                                  for k, v in d["versions"].items()]
     return "\n".join(lines)
 
 
