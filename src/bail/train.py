@@ -178,9 +178,7 @@ def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = 
         if not isinstance(batch, Batch):
             raise ConfigError(f"expected a bail.data.Batch, got {type(batch).__name__}")
         source = IN_MEMORY
-    if env_id is not None and batch.env_id is not None and env_id != batch.env_id:
-        warnings.warn(f"the batch was collected in {batch.env_id}, but the run evaluates in {env_id}: its "
-                      "returns will not be comparable with the batch's", stacklevel=2)
+    other_env = env_id is not None and batch.env_id is not None and env_id != batch.env_id
     env_id = env_id or batch.env_id
     if env_id is None:
         if source == IN_MEMORY:
@@ -189,6 +187,9 @@ def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = 
     obs_dim, low, high = env_spaces(env_id)
     batch = validate_batch(batch, source=source, obs_dim=obs_dim, act_low=low, act_high=high,
                            clip_actions=clip_actions)
+    if other_env:  # warned once the environment exists and fits the batch, so bad input stays one line
+        warnings.warn(f"the batch was collected in {batch.env_id}, but the run evaluates in {env_id}: its "
+                      "returns will not be comparable with the batch's", stacklevel=2)
     return batch, env_id, low, high
 
 
