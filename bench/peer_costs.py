@@ -37,6 +37,7 @@ def main() -> None:
     os.environ["BAIL_CACHE"] = tempfile.mkdtemp(prefix="bail-cache-")
     from bail.algos.registry import algorithm
     from bail.evaluate import evaluate
+    from bail.host import cores
     from bail.sweep.grid import read_sweep
     from bail.train import shipped_batch_path, train
 
@@ -49,7 +50,7 @@ def main() -> None:
     every = next(iter(cells.values())).eval_every
     episodes = args.episodes or next(iter(cells.values())).eval_episodes
     print(f"{sweep.name}: cells of {budget} updates, an evaluation every {every} on {episodes} episodes; "
-          f"measured on {Path(dataset).name} with {len(os.sched_getaffinity(0))} core(s)")
+          f"measured on {Path(dataset).name} with {cores()} core(s)")
     total = 0.0
     for variant, config in cells.items():
         # an envelope-fitting column runs the short run twice: the first fits (and fills the

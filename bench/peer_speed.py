@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -66,6 +65,7 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args()
     from bail.errors import BailError
+    from bail.host import cores
     from bail.train import prepare_batch, shipped_batch_path
 
     dataset = args.dataset or str(shipped_batch_path())
@@ -74,7 +74,7 @@ def main() -> None:
     except BailError as e:
         print(f"peer_speed: {e}", file=sys.stderr)  # one line and exit 2, before any timing
         raise SystemExit(2) from None
-    print(f"{Path(dataset).name}, {len(os.sched_getaffinity(0))} core(s), {args.updates} updates a stretch")
+    print(f"{Path(dataset).name}, {cores()} core(s), {args.updates} updates a stretch")
     for name in args.algos:
         ours = bail_update_seconds(name, prepared, args.updates, args.repeat)
         line = f"{name:>6}: bail {ours * 1e3:.2f} ms an update"

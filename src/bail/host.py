@@ -22,12 +22,12 @@ def cores() -> int:
 def host() -> dict[str, object]:
     """The processor's model name, which of ISA it has (None where /proc/cpuinfo is not there to
     say), the architecture and the cores: what config.json and the envelope cache's key record."""
-    name, flags = platform.processor() or None, None
+    fields: dict[str, str] = {}
     cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.is_file():
         first = cpuinfo.read_text().split("\n\n")[0]  # the first processor's block
         fields = {k.strip(): v.strip() for k, _, v in (line.partition(":") for line in first.splitlines())}
-        name = fields.get("model name", name)
-        if "flags" in fields:
-            flags = [f for f in ISA if f in fields["flags"].split()]
+    # platform.processor() may start a subprocess (uname -p): only where /proc/cpuinfo does not say
+    name = fields.get("model name") or platform.processor() or None
+    flags = [f for f in ISA if f in fields["flags"].split()] if "flags" in fields else None
     return {"cpu": name, "isa": flags, "machine": platform.machine(), "cores": cores()}
