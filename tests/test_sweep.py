@@ -18,7 +18,7 @@ from bail.cli import main
 from bail.errors import BailError, ConfigError
 from bail.report import behaviour_stats, report
 from bail.sweep.grid import sweep_from_spec
-from bail.sweep.runner import run_sweep
+from bail.sweep.runner import run_sweep, sweep_status
 
 TRAIN = {"updates": 40, "eval_every": 20, "eval_episodes": 1}
 
@@ -119,6 +119,22 @@ def test_a_different_sweep_in_the_same_directory_is_refused(tiny_h5, tmp_path):
     run_sweep(sweep_from_spec(spec(tiny_h5, algos=("bc",)), out), out, log=lambda _: None)
     with pytest.raises(ConfigError, match="different sweep"):
         run_sweep(sweep_from_spec(spec(tiny_h5, algos=("bail",)), out), out, log=lambda _: None)
+
+
+def test_a_longer_sweep_extends_the_runs_copied_in_from_a_shorter_one(tiny_h5, tmp_path):
+    short, longer, fresh = tmp_path / "short", tmp_path / "long", tmp_path / "fresh"
+    run_sweep(sweep_from_spec(spec(tiny_h5, algos=("bc",)), short), short, log=lambda _: None)
+    shutil.copytree(short / "runs", longer / "runs")
+    twice = spec(tiny_h5, algos=("bc",))
+    twice["train"] = {**TRAIN, "updates": 80}
+    sweep = sweep_from_spec(twice, longer)
+    assert [state for state, _ in sweep_status(sweep, longer)] == ["started, 40 of 80 updates"]
+    assert run_sweep(sweep, longer, log=lambda _: None).ran == 1
+    run_sweep(sweep_from_spec(twice, fresh), fresh, log=lambda _: None)
+    run = Path("runs") / "tiny" / "bc" / "s0"
+    assert len((longer / run / "metrics.csv").read_text().splitlines()) == 1 + 4
+    assert (longer / run / "metrics.csv").read_text() == (fresh / run / "metrics.csv").read_text()
+    assert json.loads((longer / run / "config.json").read_text())["updates"] == 80
 
 
 def test_report_is_reproduced_from_the_small_files_alone(tiny_h5, tmp_path):
@@ -223,7 +239,7 @@ def test_shipped_experiment_configs_parse(path, tmp_path):
     from bail.sweep.grid import read_sweep
     sweep, name = read_sweep(path, tmp_path), path.stem
     assert sweep.name == name and sweep.train
-    own = {"beyond": "ens-min", "beyond_td3": "ens-min", "peers": "td3bc"}.get(name, "bcq")
+    own = {"beyond": "ens-min", "beyond_td3": "ens-min", "peers": "td3bc", "peers_1m": "td3bc"}.get(name, "bcq")
     assert {t.variant for t in sweep.train} >= {"bail", "bc", own}
 
 

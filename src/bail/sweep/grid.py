@@ -39,6 +39,7 @@ Example (``experiments/quick.toml``)::
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -160,13 +161,25 @@ class TrainCell:
 
     @property
     def done(self) -> bool:
-        """Whether the run finished (its policy is written)."""
-        return (self.out / "policy.safetensors").exists()
+        """Whether the run finished (its policy is written) with the cell's updates: a finished
+        run of fewer (copied in from a shorter sweep) is extended, as ``bail train --resume
+        --updates`` does."""
+        return (self.out / "policy.safetensors").exists() and not self.shorter
 
     @property
     def started(self) -> bool:
         """Whether the run began (its ``config.json`` is written), so that it resumes."""
         return (self.out / "config.json").exists()
+
+    @property
+    def shorter(self) -> bool:
+        """Whether the run began with fewer updates than the cell's (an unreadable config.json
+        counts as not shorter: resuming then names the problem)."""
+        try:
+            stored = json.loads((self.out / "config.json").read_text())["updates"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+        return isinstance(stored, int) and stored < self.config.updates
 
 
 @dataclass(frozen=True)

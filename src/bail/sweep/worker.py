@@ -67,7 +67,9 @@ def _collect(cell) -> str:
 def _train(cell) -> str:
     from bail.train import train
 
-    result = train(None if cell.started else cell.config, cell.out, progress=False, resume=cell.started)
+    # a shorter run is extended to the cell's config; train refuses it if anything else differs
+    config = cell.config if cell.shorter or not cell.started else None
+    result = train(config, cell.out, progress=False, resume=cell.started)
     last = result.metrics[-1]
     if last["return_mean"] is None:
         return f"{last['update']} updates (no evaluation)"
