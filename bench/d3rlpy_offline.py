@@ -10,8 +10,11 @@ batch's environment. The seeds and those three numbers default to the sweep's ow
 bail's runs beside it. Each run goes to
 ``<sweep>/runs/<batch>/d3rlpy-<algo>/s<seed>/`` as ``config.json`` and ``metrics.csv`` (bail's
 columns ``update, return_mean, return_std``), so ``bail report <sweep>`` puts the runs beside
-bail's. A finished run is skipped; an unfinished one starts again (d3rlpy saves its models with
-pickle, which bail never loads).
+bail's. A finished run is skipped. An unfinished one resumes from the ``checkpoint.npz`` written
+after each evaluation (d3rlpy's own ``save_model`` uses pickle, which bail never loads): every
+module's and optimiser's state (learning-rate schedule included), the update count and the
+states of the random generators d3rlpy draws from (NumPy's for the minibatches, torch's for the
+target noise, Python's), so that a resumed run's metrics equal an uninterrupted run's.
 
 Hyper-parameters are those of d3rlpy's own reproduction scripts (``reproductions/offline/
 td3_plus_bc.py`` and ``iql.py``), with IQL's cosine schedule spanning ``--updates``; both scripts train for
@@ -25,9 +28,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
+import random
 import sys
 import time
+import zipfile
 from pathlib import Path
 from typing import NoReturn
 
@@ -36,6 +42,7 @@ import gymnasium as gym
 import h5py
 import numpy as np
 import torch
+from d3rlpy.algos.utility import build_scalers_with_transition_picker
 from d3rlpy.logging import NoopAdapterFactory
 
 torch.set_num_threads(1)  # one core per run, as bail's sweep workers
@@ -108,25 +115,106 @@ def evaluate(policy, env: gym.Env, episodes: int, seed: int) -> list[float]:
     return returns
 
 
+def pack(obj, arrays: dict[str, np.ndarray]):
+    """``obj`` (nested dicts, lists, tuples, scalars, arrays, tensors) as JSON-able data, its arrays
+    and tensors moved into ``arrays`` under the keys the data names; dict keys keep their type
+    (a torch optimiser's state is keyed by int)."""
+    if hasattr(obj, "detach"):
+        arrays[key := f"a{len(arrays)}"] = obj.detach().cpu().numpy()
+        return {"tensor": key}
+    if isinstance(obj, np.ndarray):
+        arrays[key := f"a{len(arrays)}"] = obj
+        return {"array": key}
+    if isinstance(obj, dict):
+        return {"dict": [[k, pack(v, arrays)] for k, v in obj.items()]}
+    if isinstance(obj, (list, tuple)):
+        return {type(obj).__name__: [pack(v, arrays) for v in obj]}
+    return obj.item() if isinstance(obj, np.generic) else obj
+
+
+def unpack(data, arrays, tensor=lambda a: a):
+    """The object ``pack`` turned into ``data``, its tensors made by ``tensor`` from their arrays."""
+    if not isinstance(data, dict):
+        return data
+    (kind, value), = data.items()
+    if kind == "tensor":
+        return tensor(np.array(arrays[value]))
+    if kind == "array":
+        return np.array(arrays[value])
+    if kind == "dict":
+        return {k: unpack(v, arrays, tensor) for k, v in value}
+    items = [unpack(v, arrays, tensor) for v in value]
+    return tuple(items) if kind == "tuple" else items
+
+
+def save_checkpoint(path: Path, model, protocol: list[int], rows: list[dict], seconds: float) -> None:
+    """Write the run's state after an evaluation to ``path`` (atomically: a crash leaves the old one)."""
+    arrays: dict[str, np.ndarray] = {}
+    state = {"protocol": protocol, "rows": rows, "seconds": seconds, "grad_step": model.grad_step,
+             "modules": {k: v.state_dict() for k, v in model.impl._checkpointer.modules.items()},
+             "numpy": np.random.get_state(), "torch": torch.get_rng_state(), "python": random.getstate()}
+    arrays["state"] = np.array(json.dumps(pack(state, arrays)))
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buffer.getvalue())
+    tmp.replace(path)
+
+
+def read_checkpoint(path: Path, protocol: list[int]) -> dict:
+    """The state ``save_checkpoint`` wrote; one that cannot be read, or of another protocol
+    (updates, evaluation interval, episodes), ends the script with one line (exit 2)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = dict(f)
+        state = unpack(json.loads(str(arrays["state"])), arrays, torch.from_numpy)
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        fail(f"{path}: not a readable checkpoint ({type(e).__name__}: {e}); delete it to start the run again")
+    if state["protocol"] != protocol:
+        fail(f"{path}: a run of updates, eval-every, episodes {state['protocol']}, not {protocol}")
+    return state
+
+
+def restore(state: dict, model) -> tuple[list[dict], float]:
+    """Put a checkpoint's state into the built ``model`` and the generators; returns the
+    evaluations so far and the seconds spent on them."""
+    for name, module in model.impl._checkpointer.modules.items():
+        module.load_state_dict(state["modules"][name])
+    model.set_grad_step(state["grad_step"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    random.setstate(state["python"])
+    return state["rows"], state["seconds"]
+
+
 def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args, out: Path) -> None:
-    """Train, evaluate and write one run directory."""
+    """Train (from the run's checkpoint if it has one), evaluate and write one run directory."""
     d3rlpy.seed(seed)
     dataset = load(dataset_path)
     model = make(algo, args.updates)
     env = gym.make(env_id)
-    rows, start = [], time.perf_counter()
-    fitter = model.fitter(dataset, n_steps=args.updates, n_steps_per_epoch=args.eval_every, show_progress=False,
-                          logger_adapter=NoopAdapterFactory(), save_interval=10**9)
+    checkpoint, protocol = out / "checkpoint.npz", [args.updates, args.eval_every, args.episodes]
+    rows: list[dict] = []
+    spent, start = 0.0, time.perf_counter()
+    if checkpoint.exists():
+        build_scalers_with_transition_picker(model, dataset)
+        model.build_with_dataset(dataset)
+        rows, spent = restore(read_checkpoint(checkpoint, protocol), model)
+        print(f"{batch}/{algo}/s{seed}: resumed at update {rows[-1]['update']}", flush=True)
+    done = rows[-1]["update"] if rows else 0
+    out.mkdir(parents=True, exist_ok=True)
+    fitter = model.fitter(dataset, n_steps=args.updates - done, n_steps_per_epoch=args.eval_every,
+                          show_progress=False, logger_adapter=NoopAdapterFactory(), save_interval=10**9)
     for epoch, _ in fitter:
         returns = evaluate(model, env, args.episodes, evaluation_seed(seed))
-        rows.append({"update": epoch * args.eval_every, "return_mean": float(np.mean(returns)),
+        rows.append({"update": done + epoch * args.eval_every, "return_mean": float(np.mean(returns)),
                      "return_std": float(np.std(returns))})
         print(f"{batch}/{algo}/s{seed}: update {rows[-1]['update']}: {rows[-1]['return_mean']:.1f}", flush=True)
-    out.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(checkpoint, model, protocol, rows, spent + time.perf_counter() - start)
     config = {"algo": f"d3rlpy-{algo}", "seed": seed, "updates": args.updates, "eval_every": args.eval_every,
               "eval_episodes": args.episodes, "evaluation_seed": evaluation_seed(seed), "dataset": str(dataset_path),
               "resolved_env_id": env_id, "d3rlpy": d3rlpy.__version__, "settings": "d3rlpy reproductions/offline",
-              "seconds": time.perf_counter() - start}
+              "seconds": spent + time.perf_counter() - start}
     (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     tmp = out / "metrics.csv.tmp"
     with open(tmp, "w", newline="") as f:
@@ -134,6 +222,7 @@ def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args,
         w.writeheader()
         w.writerows(rows)
     tmp.replace(out / "metrics.csv")
+    checkpoint.unlink()
 
 
 def protocol(args: argparse.Namespace) -> None:
@@ -181,10 +270,13 @@ def main() -> None:
         jobs += [(batch, dataset_path, env_id, algo, seed) for algo in args.algos for seed in args.seeds]
     if not jobs:
         fail(f"{args.sweep}: no batches/*.json{' of the named batches' if args.batches else ''}")
-    for batch, dataset_path, env_id, algo, seed in jobs:
-        out = args.sweep / "runs" / batch / f"d3rlpy-{algo}" / f"s{seed}"
+    outs = [args.sweep / "runs" / batch / f"d3rlpy-{algo}" / f"s{seed}" for batch, _, _, algo, seed in jobs]
+    for out in outs:
+        if (out / "checkpoint.npz").exists() and not (out / "metrics.csv").exists():
+            read_checkpoint(out / "checkpoint.npz", [args.updates, args.eval_every, args.episodes])
+    for job, out in zip(jobs, outs):
         if not (out / "metrics.csv").exists():
-            run(batch, dataset_path, env_id, algo, seed, args, out)
+            run(*job, args, out)
 
 
 if __name__ == "__main__":

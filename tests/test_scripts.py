@@ -175,6 +175,54 @@ def test_d3rlpy_runs_play_the_episodes_bail_runs_of_the_same_seed_play():
     assert [scope["evaluation_seed"](s) for s in range(5)] == [evaluation_seed(s) for s in range(5)]
 
 
+def test_d3rlpy_checkpoints_round_trip_an_optimisers_state_without_pickle():
+    """bench/d3rlpy_offline.py's checkpoint encoding (read from its source: d3rlpy is not here):
+    int keys, tuples, lists, arrays and tensors come back as they were, through JSON and npz."""
+    import ast
+    import io
+    import json
+
+    import numpy as np
+
+    tree = ast.parse((ROOT / "bench" / "d3rlpy_offline.py").read_text())
+    nodes = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name in ("pack", "unpack")]
+    scope: dict = {"np": np}
+    exec(compile(ast.Module(nodes, []), "d3rlpy_offline.py", "exec"), scope)
+
+    class Tensor:  # what pack needs of a torch tensor
+        def __init__(self, a):
+            self.a = a
+
+        def detach(self):
+            return self
+
+        def cpu(self):
+            return self
+
+        def numpy(self):
+            return self.a
+
+    adam = {"state": {0: {"step": Tensor(np.array(7.0, np.float32)), "exp_avg": Tensor(np.arange(3.0))}},
+            "param_groups": [{"lr": 3e-4, "betas": (0.9, 0.999), "params": [0], "foreach": None}]}
+    state = {"adam": adam, "numpy": ("MT19937", np.arange(4, dtype=np.uint32), 2, 0, 0.0), "step": np.int64(5)}
+    arrays: dict = {}
+    arrays["state"] = np.array(json.dumps(scope["pack"](state, arrays)))
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    buffer.seek(0)
+    with np.load(buffer, allow_pickle=False) as f:
+        stored = dict(f)
+    back = scope["unpack"](json.loads(str(stored["state"])), stored, Tensor)
+    assert list(back["adam"]["state"]) == [0] and back["adam"]["param_groups"][0]["betas"] == (0.9, 0.999)
+    assert back["adam"]["param_groups"][0]["params"] == [0] and back["adam"]["param_groups"][0]["foreach"] is None
+    step, exp_avg = back["adam"]["state"][0]["step"].a, back["adam"]["state"][0]["exp_avg"].a
+    assert step.shape == () and step.dtype == np.float32 and step == 7.0
+    np.testing.assert_array_equal(exp_avg, [0.0, 1.0, 2.0])
+    name, key, *rest = back["numpy"]
+    assert name == "MT19937" and key.dtype == np.uint32 and list(key) == [0, 1, 2, 3] and rest == [2, 0, 0.0]
+    assert back["step"] == 5 and type(back["step"]) is int
+
+
 def test_peer_speed_refuses_a_bad_batch_in_one_line(tmp_path):
     (tmp_path / "bad.h5").write_text("not hdf5")
     for path in (tmp_path / "missing.h5", tmp_path / "bad.h5"):
