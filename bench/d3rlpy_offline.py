@@ -147,6 +147,11 @@ def unpack(data, arrays, tensor=lambda a: a):
     return tuple(items) if kind == "tuple" else items
 
 
+def checkpoint_protocol(args: argparse.Namespace) -> list[int]:
+    """What a checkpoint must have been written under to be resumed: updates, interval, episodes."""
+    return [args.updates, args.eval_every, args.episodes]
+
+
 def save_checkpoint(path: Path, model, protocol: list[int], rows: list[dict], seconds: float) -> None:
     """Write the run's state after an evaluation to ``path`` (atomically: a crash leaves the old one)."""
     arrays: dict[str, np.ndarray] = {}
@@ -193,7 +198,7 @@ def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args,
     dataset = load(dataset_path)
     model = make(algo, args.updates)
     env = gym.make(env_id)
-    checkpoint, protocol = out / "checkpoint.npz", [args.updates, args.eval_every, args.episodes]
+    checkpoint, protocol = out / "checkpoint.npz", checkpoint_protocol(args)
     rows: list[dict] = []
     spent, start = 0.0, time.perf_counter()
     if checkpoint.exists():
@@ -222,7 +227,7 @@ def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args,
         w.writeheader()
         w.writerows(rows)
     tmp.replace(out / "metrics.csv")
-    checkpoint.unlink()
+    checkpoint.unlink(missing_ok=True)
 
 
 def protocol(args: argparse.Namespace) -> None:
@@ -273,7 +278,7 @@ def main() -> None:
     outs = [args.sweep / "runs" / batch / f"d3rlpy-{algo}" / f"s{seed}" for batch, _, _, algo, seed in jobs]
     for out in outs:
         if (out / "checkpoint.npz").exists() and not (out / "metrics.csv").exists():
-            read_checkpoint(out / "checkpoint.npz", [args.updates, args.eval_every, args.episodes])
+            read_checkpoint(out / "checkpoint.npz", checkpoint_protocol(args))
     for job, out in zip(jobs, outs):
         if not (out / "metrics.csv").exists():
             run(*job, args, out)
