@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -164,11 +164,23 @@ def second_half(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]
     return float(np.mean(late)), float(np.std(late))
 
 
-def _over_runs(runs: list[Run], which: int) -> tuple[float, float, int] | None:
-    """Mean, std and number over runs of ``second_half``'s mean (which = 0) or std (1)."""
+def second_half_rise(updates: np.ndarray, returns: np.ndarray) -> float:
+    """How much one run's return still changes over the second half of its training: the
+    least-squares line through its evaluations after half its updates, its slope times half the
+    updates (0 with fewer than two evaluations there). Near 0 where the curve has flattened;
+    positive where it still rises, negative where it falls, so a comparison at this budget can
+    say whether it compares converged runs."""
+    late = updates > updates[-1] / 2
+    if late.sum() < 2:
+        return 0.0
+    return float(np.polyfit(updates[late].astype(float), returns[late], 1)[0] * updates[-1] / 2)
+
+
+def _over_runs(runs: list[Run], figure: Callable[[np.ndarray, np.ndarray], float]) -> tuple[float, float, int] | None:
+    """Mean, std and number over runs of ``figure(updates, returns)``."""
     if not runs:
         return None
-    values = np.array([second_half(r.updates, r.returns)[which] for r in runs])
+    values = np.array([figure(r.updates, r.returns) for r in runs])
     return float(values.mean()), float(values.std()), len(values)
 
 
@@ -339,8 +351,11 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
     iqm_rows = [[env, *(_iqm_cell(np.array([r.returns[-1] for r in runs if r.env_id == env and r.algo == a]))
                         for a in algos)]
                 for env in envs]
-    late_rows = [[[env, *(_cell(_over_runs([r for r in runs if r.env_id == env and r.algo == a], which))
-                   for a in algos)] for env in envs] for which in (0, 1)]
+    late_rows = [[[env, *(_cell(_over_runs([r for r in runs if r.env_id == env and r.algo == a], figure))
+                   for a in algos)] for env in envs]
+                 for figure in (lambda u, x: second_half(u, x)[0], lambda u, x: second_half(u, x)[1])]
+    rise_rows = [[b, *(_cell(_over_runs([r for r in runs if r.batch == b and r.algo == a], second_half_rise))
+                        for a in algos)] for b in batch_names]
     md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std (ddof 0) over batches and "
           "training seeds, with the number of runs in parentheses; the final behaviour policy is the "
           "mean ± std of its evaluations over the last 10 % of collection, with the number of "
@@ -357,6 +372,11 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
           + "\n## Stability over training\n\nEach run's std of its evaluation returns over the second half "
           "of training; mean ± std over runs, and the number of runs.\n\n"
           + _markdown(["Environment", *algos], late_rows[1])
+          + "\n## Trend at the end of training\n\nHow much each run's return still changes over the second "
+          "half of training: the least-squares line through its evaluations there, its rise from the half "
+          "to the last update. Near 0 where the curve has flattened, positive where it still rises, "
+          "negative where it falls; mean ± std over runs, and the number of runs.\n\n"
+          + _markdown(["Batch", *algos], rise_rows)
           + "\n## Per batch\n\n" + _markdown(["Batch", "Final behaviour", *algos], per_batch)
           + _behaviour_section(runs, algos, batches, batch_names) + _normalised_section(runs, algos, batch_names)
           + _baseline_section(runs, algos, batch_names, baseline))
