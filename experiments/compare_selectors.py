@@ -13,6 +13,16 @@ A variant is *recommended* over the reference when, on every batch of the sweep 
 +10 % and no batch's is below −10 % (the rule of issue 13); a variant without runs on every
 batch is *incomplete*. The verdict is given for each figure; the paper's convention, and the one
 the README names a selector by, is the last evaluation.
+
+A curve that still rises or falls at the end is not a converged result. The third table gives,
+for every variant and batch, how much the seeds' mean curve still changes over the second half
+of training (the rise of the least-squares line through its evaluations there, ``bail report``'s
+"Trend at the end of training", equal to the mean of the runs' rises) as a fraction of its
+second-half mean, ± the line's standard error (evaluations taken as independent). Where the rise
+is 10 % or more in size (our threshold, the rule's own margin) and more than twice its standard
+error (with fewer than three evaluations there, no error: the rise alone), for the variant or the
+reference, the verdict says "at this budget" and names the
+batches: there it may change with more updates.
 """
 
 from __future__ import annotations
@@ -26,10 +36,11 @@ from typing import NoReturn
 import numpy as np
 
 from bail.errors import BailError
-from bail.report import Run, read_runs, second_half
+from bail.report import Run, read_runs, second_half, second_half_rise
 from bail.sweep.grid import sweep_from_spec
 
 GAIN, LOSS = 0.10, -0.10  # at least +10 % on average, no batch below −10 %
+SETTLED = 0.10  # ours: a curve has flattened when its second half rises or falls by less than 10 %
 
 
 def fail(message: str) -> NoReturn:
@@ -51,6 +62,43 @@ def means(runs: list[Run], figure: str) -> dict[tuple[str, str], tuple[float, in
     return {key: (float(np.mean(v)), len(v)) for key, v in values.items()}
 
 
+def slope_error(x: np.ndarray, y: np.ndarray) -> float:
+    """The standard error of the least-squares slope of ``y`` on ``x``: √(Σ residual² / (k − 2) / Σ (x − x̄)²),
+    NaN with fewer than three points (none to estimate the scatter from)."""
+    if len(x) < 3:
+        return float("nan")
+    slope, intercept = np.polyfit(x, y, 1)
+    residual = y - (slope * x + intercept)
+    return float(np.sqrt(residual @ residual / (len(x) - 2) / np.sum((x - x.mean()) ** 2)))
+
+
+def trends(runs: list[Run]) -> dict[tuple[str, str], tuple[float, float]]:
+    """(batch, variant) → the rise of the seeds' mean curve over the second half of training and
+    its standard error, both as fractions of the curve's second-half mean (0 where that is 0)."""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for r in runs:
+        groups.setdefault((r.batch, r.algo), []).append(r)
+    out = {}
+    for key, group in groups.items():
+        n = min(len(r.returns) for r in group)
+        updates, curve = group[0].updates[:n], np.mean([r.returns[:n] for r in group], axis=0)
+        late = updates > updates[-1] / 2
+        mean = second_half(updates, curve)[0]
+        error = slope_error(updates[late].astype(np.float64), curve[late]) * updates[-1] / 2
+        out[key] = (0.0, 0.0) if mean == 0 else (second_half_rise(updates, curve) / abs(mean), error / abs(mean))
+    return out
+
+
+def unsettled(trend: dict[tuple[str, str], tuple[float, float]], batches: list[str], variant: str,
+              reference: str) -> list[str]:
+    """The batches where the variant's or the reference's mean curve still changes: a rise of at
+    least ``SETTLED`` of its mean in size, and more than twice its standard error where it has one."""
+    def changing(b: str, v: str) -> bool:
+        rise, error = trend.get((b, v), (0.0, 0.0))
+        return abs(rise) >= SETTLED and not abs(rise) <= 2 * error  # a NaN error: the rise alone
+    return [b for b in batches if changing(b, variant) or changing(b, reference)]
+
+
 def verdict(relative: list[float | None]) -> tuple[float | None, float | None, str]:
     """Mean and worst of a variant's relative differences over the batches, and the rule's
     verdict: ``recommended``, ``not recommended``, or ``incomplete`` if a batch has no value."""
@@ -66,19 +114,23 @@ def pct(x: float | None) -> str:
 
 
 def sweep_batches(sweep: Path) -> list[str]:
-    """The batch names the sweep's ``sweep.json`` defines (none without one)."""
+    """The batch names the sweep's ``sweep.json`` defines (none without one), read from its batch
+    keys alone, so that a sweep naming an algorithm bail no longer has (beyond's ``bail-critic``)
+    still gives them."""
     path = sweep / "sweep.json"
     if not path.is_file():
         return []
     try:
-        return list(sweep_from_spec(json.loads(path.read_text()), sweep).batch_sources)
+        spec = json.loads(path.read_text())
+        batches = {k: spec[k] for k in ("name", "seeds", "batches") if k in spec} if isinstance(spec, dict) else spec
+        return list(sweep_from_spec(batches, sweep).batch_sources)
     except ValueError as e:  # JSONDecodeError
         fail(f"{path}: not readable ({e})")
 
 
 def table(runs: list[Run], batches: list[str], figure: str, reference: str) -> str:
     """The markdown table of one figure: a row per variant, a column per batch."""
-    m = means(runs, figure)
+    m, trend = means(runs, figure), trends(runs)
     variants = [reference] + sorted({v for _, v in m} - {reference})
     rows = ["| variant | " + " | ".join(batches) + " | mean | worst | verdict |",
             "|---" * (len(batches) + 4) + "|"]
@@ -95,7 +147,22 @@ def table(runs: list[Run], batches: list[str], figure: str, reference: str) -> s
             relative.append(d)
             cells.append(f"{x:.1f} ({n})" + ("" if v == reference else f" {pct(d)}"))
         mean, worst, say = verdict(relative) if v != reference else (None, None, "reference")
+        changing = unsettled(trend, batches, v, reference) if say != "incomplete" else []
+        if v != reference and changing:
+            say += f" at this budget (still changing on {', '.join(changing)})"
         rows.append(f"| {v} | " + " | ".join(cells) + f" | {pct(mean)} | {pct(worst)} | {say} |")
+    return "\n".join(rows)
+
+
+def trend_table(runs: list[Run], batches: list[str], reference: str) -> str:
+    """The markdown table of :func:`trends`: a row per variant, a column per batch."""
+    trend = trends(runs)
+    variants = [reference] + sorted({v for _, v in trend} - {reference})
+    rows = ["| variant | " + " | ".join(batches) + " |", "|---" * (len(batches) + 1) + "|"]
+    for v in variants:
+        cells = [f"{pct(trend[b, v][0])} ± {'—' if np.isnan(trend[b, v][1]) else f'{100 * trend[b, v][1]:.1f}'}"
+                 if (b, v) in trend else "—" for b in batches]
+        rows.append(f"| {v} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
@@ -117,7 +184,9 @@ def main() -> None:
         fail(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
     text = (f"# Against {args.reference}: mean over seeds (runs), and the difference from {args.reference}\n\n"
             "## Return at the last evaluation\n\n" + table(runs, batches, "last", args.reference) + "\n\n"
-            "## Mean over the second half of training\n\n" + table(runs, batches, "late", args.reference) + "\n")
+            "## Mean over the second half of training\n\n" + table(runs, batches, "late", args.reference) + "\n\n"
+            "## Rise over the second half, as a fraction of its mean (± standard error)\n\n"
+            + trend_table(runs, batches, args.reference) + "\n")
     print(text, end="")
     if args.out:
         args.out.write_text(text)

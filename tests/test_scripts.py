@@ -79,11 +79,33 @@ def test_compare_selectors_applies_the_rule_by_hand(tmp_path):
     subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path, "--reference", "ref",
                     "--out", out], check=True, capture_output=True)
     last, late = out.read_text().split("## Mean over the second half")
-    assert "| good | 120.0 (1) +20.0 % | 210.0 (1) +5.0 % | +12.5 % | +5.0 % | recommended |" in last
+    # good's curve on A rises from 60 to 120 over its second half: the verdicts say so
+    assert ("| good | 120.0 (1) +20.0 % | 210.0 (1) +5.0 % | +12.5 % | +5.0 % | recommended at this budget "
+            "(still changing on A) |") in last
     assert "| lopsided | 150.0 (1) +50.0 % | 170.0 (1) -15.0 % | +17.5 % | -15.0 % | not recommended |" in last
     assert "| partial | 500.0 (1) +400.0 % | — | — | — | incomplete |" in last
     assert "| ref | 100.0 (2) | 200.0 (1) | — | — | reference |" in last
-    assert "| good | 90.0 (1) -10.0 % | 210.0 (1) +5.0 % | -2.5 % | -10.0 % | not recommended |" in late
+    assert ("| good | 90.0 (1) -10.0 % | 210.0 (1) +5.0 % | -2.5 % | -10.0 % | not recommended at this budget "
+            "(still changing on A) |") in late
+
+
+def test_compare_selectors_says_where_a_curve_still_changes(tmp_path):
+    lay_run(tmp_path, "A", "ref", 0, [100.0] * 6)  # flat
+    # riser: after half the 6 updates, (4, 90), (5, 100), (6, 110): 10 an update, a rise of 30 over
+    # the 3 updates of the second half, 30 % of its mean 100, on an exact line (standard error 0)
+    lay_run(tmp_path, "A", "riser", 0, [50.0, 50.0, 50.0, 90.0, 100.0, 110.0])
+    # noisy: (4, 80), (5, 140), (6, 90): slope 5, rise 15 = 14.5 % of its mean 103.3, but the
+    # residuals (−18.3, 36.7, −18.3) give the slope a standard error of √2016.7 / √2 = 31.75, the
+    # rise one of 95.3 = 92.2 % of the mean: not a trend
+    lay_run(tmp_path, "A", "noisy", 0, [100.0, 100.0, 100.0, 80.0, 140.0, 90.0])
+    r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path, "--reference", "ref"],
+                       capture_output=True, text=True, check=True)
+    last, late = r.stdout.split("## Mean over the second half")
+    assert "| riser | 110.0 (1) +10.0 % | +10.0 % | +10.0 % | recommended at this budget (still changing on A) |" in last
+    assert "| noisy | 90.0 (1) -10.0 % | -10.0 % | -10.0 % | not recommended |" in last
+    trend = late.split("## Rise over the second half")[1]
+    assert "| riser | +30.0 % ± 0.0 |" in trend and "| noisy | +14.5 % ± 92.2 |" in trend
+    assert "| ref | +0.0 % ± 0.0 |" in trend
 
 
 def test_compare_selectors_refuses_in_one_line(tmp_path):
