@@ -130,7 +130,8 @@ def test_export_copies_finished_bail_cells_and_d3rlpy_runs(tmp_path):
 
 def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path):
     # runs on A and B only, but sweep.json defines a third batch C: no verdict yet
-    spec = {"name": "t", "algos": ["bail"],
+    # its algos name one bail no longer has (beyond's sweep.json names bail-critic): batches still read
+    spec = {"name": "t", "algos": ["bail-critic"],
             "batches": [{"env": "Hopper-v5", "dataset": "shipped", "name": n} for n in "ABC"]}
     (tmp_path / "sweep.json").write_text(json.dumps(spec))
     for batch in "AB":
