@@ -1,8 +1,10 @@
-"""The committed results regenerate: `bail report` on each docs/results/<name>/ directory, from
+"""The committed results regenerate: `bail report` (and `experiments/compare_selectors.py` where a
+study has its verdict) on each docs/results/<name>/ directory, from
 exactly the files in the repository, gives its committed tables back byte for byte."""
 
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,6 +21,17 @@ def test_committed_report_regenerates_byte_for_byte(results, tmp_path):
     report(results, tmp_path / "report")
     for table in ("table1.md", "table1.csv"):
         assert (tmp_path / "report" / table).read_bytes() == (results / "report" / table).read_bytes(), table
+
+
+VERDICTS = sorted(p.parent for p in (ROOT / "docs" / "results").glob("*/against_bail_paper.md"))
+
+
+@pytest.mark.parametrize("results", VERDICTS, ids=[p.name for p in VERDICTS])
+def test_committed_verdict_regenerates_byte_for_byte(results, tmp_path):
+    out = tmp_path / "against_bail_paper.md"
+    subprocess.run([sys.executable, ROOT / "experiments" / "compare_selectors.py", results, "--out", out],
+                   check=True, capture_output=True)
+    assert out.read_bytes() == (results / "against_bail_paper.md").read_bytes()
 
 
 def test_run_files_under_docs_results_are_not_ignored():
