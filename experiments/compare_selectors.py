@@ -21,8 +21,8 @@ of training (the rise of the least-squares line through its evaluations there, `
 second-half mean, ± the line's standard error (evaluations taken as independent). Where the rise
 is 10 % or more in size (our threshold, the rule's own margin) and more than twice its standard
 error (with fewer than three evaluations there, no error: the rise alone), for the variant or the
-reference, the verdict says "at this budget" and names the
-batches: there it may change with more updates.
+reference, the verdict says "at this budget" and names the batches: there it may change with
+more updates.
 """
 
 from __future__ import annotations
