@@ -16,9 +16,10 @@ the README names a selector by, is the last evaluation.
 
 A curve that still rises or falls at the end is not a converged result. The third table gives,
 for every variant and batch, how much the seeds' mean curve still changes over the second half
-of training (the rise of the least-squares line through its evaluations there, ``bail report``'s
-"Trend at the end of training", equal to the mean of the runs' rises) as a fraction of its
-second-half mean, ± the line's standard error (evaluations taken as independent). Where the rise
+of training (``bail.report.second_half_trend``: the rise of the least-squares line through its
+evaluations there, ``bail report``'s "Trend at the end of training", equal to the mean of the
+runs' rises) as a fraction of its second-half mean, ± the line's standard error (evaluations
+taken as independent). Where the rise
 is 10 % or more in size (our threshold, the rule's own margin) and more than twice its standard
 error (with fewer than three evaluations there, no error: the rise alone), for the variant or the
 reference, the verdict says "at this budget" and names the batches: there it may change with
@@ -36,7 +37,7 @@ from typing import NoReturn
 import numpy as np
 
 from bail.errors import BailError
-from bail.report import Run, read_runs, second_half, second_half_rise
+from bail.report import Run, read_runs, second_half, second_half_trend
 from bail.sweep.grid import sweep_from_spec
 
 GAIN, LOSS = 0.10, -0.10  # at least +10 % on average, no batch below −10 %
@@ -62,16 +63,6 @@ def means(runs: list[Run], figure: str) -> dict[tuple[str, str], tuple[float, in
     return {key: (float(np.mean(v)), len(v)) for key, v in values.items()}
 
 
-def slope_error(x: np.ndarray, y: np.ndarray) -> float:
-    """The standard error of the least-squares slope of ``y`` on ``x``: √(Σ residual² / (k − 2) / Σ (x − x̄)²),
-    NaN with fewer than three points (none to estimate the scatter from)."""
-    if len(x) < 3:
-        return float("nan")
-    slope, intercept = np.polyfit(x, y, 1)
-    residual = y - (slope * x + intercept)
-    return float(np.sqrt(residual @ residual / (len(x) - 2) / np.sum((x - x.mean()) ** 2)))
-
-
 def trends(runs: list[Run]) -> dict[tuple[str, str], tuple[float, float]]:
     """(batch, variant) → the rise of the seeds' mean curve over the second half of training and
     its standard error, both as fractions of the curve's second-half mean (0 where that is 0)."""
@@ -82,10 +73,8 @@ def trends(runs: list[Run]) -> dict[tuple[str, str], tuple[float, float]]:
     for key, group in groups.items():
         n = min(len(r.returns) for r in group)
         updates, curve = group[0].updates[:n], np.mean([r.returns[:n] for r in group], axis=0)
-        late = updates > updates[-1] / 2
-        mean = second_half(updates, curve)[0]
-        error = slope_error(updates[late].astype(np.float64), curve[late]) * updates[-1] / 2
-        out[key] = (0.0, 0.0) if mean == 0 else (second_half_rise(updates, curve) / abs(mean), error / abs(mean))
+        mean, (rise, error) = second_half(updates, curve)[0], second_half_trend(updates, curve)
+        out[key] = (0.0, 0.0) if mean == 0 else (rise / abs(mean), error / abs(mean))
     return out
 
 

@@ -356,11 +356,11 @@ def test_second_half_is_the_mean_and_std_after_half_the_updates():
     assert second_half(np.array([5]), np.array([3.0])) == (3.0, 0.0)
 
 
-def test_second_half_rise_is_the_fitted_line_over_the_second_half():
-    from bail.report import second_half_rise
+def test_second_half_trend_is_the_fitted_line_over_the_second_half():
+    from bail.report import second_half_trend
     updates = np.array([10, 20, 30, 40, 50, 60])
     # after 30 updates: (40, 4), (50, 8), (60, 0); x̄ = 50, ȳ = 4; Σ(x−x̄)(y−ȳ) = −40, Σ(x−x̄)² = 200:
     # −0.2 a update, times the second half's 30 updates: −6; the first half's 100 plays no part
-    assert second_half_rise(updates, np.array([100.0, 0.0, 5.0, 4.0, 8.0, 0.0])) == pytest.approx(-6.0)
-    assert second_half_rise(updates, np.array([0.0, 0.0, 0.0, 7.0, 7.0, 7.0])) == pytest.approx(0.0, abs=1e-9)
-    assert second_half_rise(np.array([5, 10]), np.array([3.0, 9.0])) == 0.0  # one evaluation after half
+    assert second_half_trend(updates, np.array([100.0, 0.0, 5.0, 4.0, 8.0, 0.0]))[0] == pytest.approx(-6.0)
+    assert second_half_trend(updates, np.array([0.0, 0.0, 0.0, 7.0, 7.0, 7.0]))[0] == pytest.approx(0.0, abs=1e-9)
+    assert second_half_trend(np.array([5, 10]), np.array([3.0, 9.0]))[0] == 0.0  # one evaluation after half

@@ -164,16 +164,23 @@ def second_half(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]
     return float(np.mean(late)), float(np.std(late))
 
 
-def second_half_rise(updates: np.ndarray, returns: np.ndarray) -> float:
-    """How much one run's return still changes over the second half of its training: the
-    least-squares line through its evaluations after half its updates, its slope times half the
-    updates (0 with fewer than two evaluations there). Near 0 where the curve has flattened;
-    positive where it still rises, negative where it falls, so a comparison at this budget can
-    say whether it compares converged runs."""
+def second_half_trend(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]:
+    """How much one run's return still changes over the second half of its training, and the
+    standard error of that: the least-squares line through its evaluations after half its
+    updates, its slope times half the updates (0 with fewer than two evaluations there), and
+    √(Σ residual² / (k − 2) / Σ (x − x̄)²) times the same (NaN with fewer than three: no scatter
+    to estimate). Near 0 where the curve has flattened; positive where it still rises, negative
+    where it falls, so a comparison at this budget can say whether it compares converged runs."""
     late = updates > updates[-1] / 2
     if late.sum() < 2:
-        return 0.0
-    return float(np.polyfit(updates[late].astype(float), returns[late], 1)[0] * updates[-1] / 2)
+        return 0.0, float("nan")
+    x, y, half = updates[late].astype(np.float64), returns[late], updates[-1] / 2
+    slope, intercept = np.polyfit(x, y, 1)
+    if len(x) < 3:
+        return float(slope * half), float("nan")
+    residual = y - (slope * x + intercept)
+    error = np.sqrt(residual @ residual / (len(x) - 2) / np.sum((x - x.mean()) ** 2))
+    return float(slope * half), float(error * half)
 
 
 def _over_runs(runs: list[Run], figure: Callable[[np.ndarray, np.ndarray], float]) -> tuple[float, float, int] | None:
@@ -354,7 +361,8 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
     late_rows = [[[env, *(_cell(_over_runs([r for r in runs if r.env_id == env and r.algo == a], figure))
                    for a in algos)] for env in envs]
                  for figure in (lambda u, x: second_half(u, x)[0], lambda u, x: second_half(u, x)[1])]
-    rise_rows = [[b, *(_cell(_over_runs([r for r in runs if r.batch == b and r.algo == a], second_half_rise))
+    rise_rows = [[b, *(_cell(_over_runs([r for r in runs if r.batch == b and r.algo == a],
+                                        lambda u, x: second_half_trend(u, x)[0]))
                         for a in algos)] for b in batch_names]
     md = (f"# Results: {name}\n\nReturn at the last evaluation, mean ± std (ddof 0) over batches and "
           "training seeds, with the number of runs in parentheses; the final behaviour policy is the "
