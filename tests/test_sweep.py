@@ -303,6 +303,12 @@ name = "tiny"
     assert main(["sweep", "--config", str(toml), "--out", str(out), "--status", "--batch", "tiny", "--seed", "1"]) == 0
     assert [line.split("  ")[-1].strip() for line in capsys.readouterr().out.splitlines()[:-1]] == [
         "train tiny/bcq/s1", "train tiny/bc/s1"]
+    # --algo: the training cells of the named columns alone, the collections of the batches kept
+    assert main(["sweep", "--config", str(toml), "--out", str(out), "--status", "--algo", "bc", "--seed", "0"]) == 0
+    assert [line.split("  ")[-1].strip() for line in capsys.readouterr().out.splitlines()[:-1]] == [
+        "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bc/s0", "train tiny/bc/s0"]
+    assert main(["sweep", "--config", str(toml), "--out", str(out), "--algo", "bail"]) == 2
+    assert capsys.readouterr().err.strip() == "bail: error: no column 'bail' in sweep s; its algos are bc, bcq"
     assert main(["sweep", "--config", str(toml), "--out", str(out), "--seed", "7"]) == 2
     assert "no training seed 7 in sweep s; its seeds are 0, 1" in capsys.readouterr().err
     assert main(["sweep", "--config", str(toml), "--out", str(out), "--batch", "nope"]) == 2

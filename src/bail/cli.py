@@ -387,8 +387,8 @@ def cmd_sweep(args) -> None:
     if args.address and args.backend != "ray":
         raise ConfigError("--address is the Ray cluster to run on: it needs --backend ray")
     sweep = read_sweep(args.config, args.out)
-    if args.batch or args.seed is not None:
-        sweep = sweep.only(args.batch, args.seed)
+    if args.batch or args.seed is not None or args.algo:
+        sweep = sweep.only(args.batch, args.seed, args.algo)
     out = Path(args.out) if args.out else Path("runs") / sweep.name
     if args.status:
         rows = sweep_status(sweep, out)
@@ -650,6 +650,9 @@ def _sweep_options(p: argparse.ArgumentParser) -> None:
                         "(default: every batch)")
     p.add_argument("--seed", action="append", type=int, metavar="N",
                    help="run (or list) only the training cells of this seed; repeatable (default: every seed)")
+    p.add_argument("--algo", action="append", metavar="NAME",
+                   help="run (or list) only the training cells of this column, a name of the sweep file's "
+                        "algos; repeatable (default: every column)")
     p.add_argument("--status", action="store_true",
                    help="list every cell as done, started or to do, and run nothing (safe while the sweep runs)")
     p.set_defaults(func=cmd_sweep)

@@ -192,11 +192,14 @@ class Sweep:
     train: tuple[TrainCell, ...]
     batch_sources: dict[str, str] = field(default_factory=dict)  # batch name → dataset path
 
-    def only(self, batches: list[str] | None = None, seeds: list[int] | None = None) -> Sweep:
-        """The same sweep with the cells of the named batches and training seeds alone (None: all
-        of them; its specification, and so its ``sweep.json``, is the whole sweep's): a part runs
-        while other batches are not there yet, or one seed of every column first. An unknown name
-        or seed raises ConfigError listing the sweep's."""
+    def only(self, batches: list[str] | None = None, seeds: list[int] | None = None,
+             algos: list[str] | None = None) -> Sweep:
+        """The same sweep with the cells of the named batches, training seeds and ``algos`` columns
+        alone (None: all of them; its specification, and so its ``sweep.json``, is the whole
+        sweep's): a part runs while other batches are not there yet, one seed of every column
+        first, or the cheap columns before the costly ones. The collections of the kept batches
+        stay, as their training cells need them. An unknown name or seed raises ConfigError
+        listing the sweep's."""
         batches = list(self.batch_sources) if batches is None else batches
         unknown = [b for b in batches if b not in self.batch_sources]
         if unknown:
@@ -207,8 +210,14 @@ class Sweep:
         if missing:
             raise ConfigError(f"no training seed {missing[0]} in sweep {self.name}; its seeds are "
                               f"{', '.join(map(str, own))}")
+        columns = list(dict.fromkeys(t.variant for t in self.train))
+        absent = [a for a in algos or () if a not in columns]
+        if absent:
+            raise ConfigError(f"no column {absent[0]!r} in sweep {self.name}; its algos are "
+                              f"{', '.join(columns)}")
         keep = set(batches)
-        train = tuple(t for t in self.train if t.batch in keep and (seeds is None or t.seed in seeds))
+        train = tuple(t for t in self.train if t.batch in keep and (seeds is None or t.seed in seeds)
+                      and (algos is None or t.variant in algos))
         return replace(self, collect=tuple(c for c in self.collect if c.batch in keep), train=train,
                        batch_sources={k: v for k, v in self.batch_sources.items() if k in keep})
 
