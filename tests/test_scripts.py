@@ -253,3 +253,34 @@ def test_peer_speed_refuses_a_bad_batch_in_one_line(tmp_path):
                            capture_output=True, text=True)
         assert r.returncode == 2 and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("peer_speed: ")
+
+
+def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
+    short, long = tmp_path / "short", tmp_path / "long"
+    # at 4 updates A 105 (seeds 100, 110), B 92 (90, 94), C 50, D 45 (44, 46); at 8 updates
+    # B 125 (120, 130), A 102 (100, 104), D 70 (40, 100), C 60: two pairs swap.
+    # B over A: 92 − 105 = −13 ± √(8/2 + 50/2) = 5.4 before, 125 − 102 = +23 ± √(50/2 + 8/2) = 5.4
+    # after, more than twice its error: a change. D over C: −5 ± √(2/2) = 1.0 before, +10 ± √(1800/2)
+    # = 30 after: within the noise.
+    for variant, before, after in (("A", (100, 110), (100, 104)), ("B", (90, 94), (120, 130)),
+                                   ("C", (50, 50), (60, 60)), ("D", (44, 46), (40, 100))):
+        for seed in (0, 1):
+            lay_run(short, "X", variant, seed, [float(before[seed])] * 4)
+            lay_run(long, "X", variant, seed, [float(after[seed])] * 8)
+    lay_run(long, "X", "E", 0, [1000.0] * 8)  # only at the long budget: left out
+    lay_run(long, "X", "F", 0, [1000.0] * 4)  # a short run not extended yet: left out
+    lay_run(short, "X", "F", 0, [1000.0] * 4)
+    r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", short, long],
+                       capture_output=True, text=True, check=True)
+    last = r.stdout.split("## Mean over the second half")[0]
+    assert "| B | 92.0 ± 2.0 (2) | 2 | 125.0 ± 5.0 (2) | 1 |" in last
+    assert "| D | 45.0 ± 1.0 (2) | 4 | 70.0 ± 30.0 (2) | 3 |" in last
+    assert "| E |" not in r.stdout and "| F |" not in r.stdout and f"Left out: 1 run(s) of {long}" in r.stdout
+    assert "2 pair(s) in another order, 1 of them beyond twice the seeds' standard error." in last
+    assert "- B above A: -13.0 ± 5.4 at 4, +23.0 ± 5.4 at 8: a change" in last
+    assert "- D above C: -5.0 ± 1.0 at 4, +10.0 ± 30.0 at 8: within the seeds' noise" in last
+    # the same budget twice, or no runs: one line, exit 2
+    for args in ([short, short], [tmp_path / "empty", long]):
+        r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", *args], capture_output=True, text=True)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+        assert r.stderr.startswith("budget_check: ")
