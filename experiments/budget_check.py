@@ -25,9 +25,11 @@ from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
+from compare_selectors import figure_of
 
 from bail.errors import BailError
-from bail.report import Run, read_runs, second_half
+from bail.files import check_writable, write_text
+from bail.report import Run, read_runs
 
 FIGURES = {"last": "Return at the last evaluation", "late": "Mean over the second half of training"}
 NOISE = 2.0  # a swap is a change when the long budget's difference is more than 2 standard errors
@@ -40,12 +42,11 @@ def fail(message: str) -> NoReturn:
 
 
 def values(runs: list[Run], figure: str) -> dict[tuple[str, str], np.ndarray]:
-    """(batch, method) → the figure of each of its runs: ``"last"``, the return at the last
-    evaluation; ``"late"``, the mean over the second half of training."""
+    """(batch, method) → the figure (compare_selectors' ``figure_of``: ``"last"`` or ``"late"``)
+    of each of its runs."""
     out: dict[tuple[str, str], list[float]] = {}
     for r in runs:
-        x = float(r.returns[-1]) if figure == "last" else second_half(r.updates, r.returns)[0]
-        out.setdefault((r.batch, r.algo), []).append(x)
+        out.setdefault((r.batch, r.algo), []).append(figure_of(r, figure))
     return {key: np.array(v) for key, v in out.items()}
 
 
@@ -78,7 +79,7 @@ def section(batch: str, figure: str, methods: list[str], short: dict, long: dict
         b, a = before[m], after[m]
         lines.append(f"| {m} | {b.mean():.1f} ± {b.std():.1f} ({len(b)}) | {rank_before[m]} | "
                      f"{a.mean():.1f} ± {a.std():.1f} ({len(a)}) | {rank_after[m]} |")
-    swaps = []
+    swaps, changes = [], 0
     for up, down in itertools.combinations(methods, 2):
         if (rank_before[up] < rank_before[down]) == (rank_after[up] < rank_after[down]):
             continue
@@ -87,9 +88,9 @@ def section(batch: str, figure: str, methods: list[str], short: dict, long: dict
         (d_before, e_before), (d_after, e_after) = (difference(x[up], x[down]) for x in (before, after))
         judged = "unjudged (one seed)" if np.isnan(e_after) else (
             "a change" if d_after > NOISE * e_after else "within the seeds' noise")
+        changes += judged == "a change"
         swaps.append(f"- {up} above {down}: {d_before:+.1f} ± {e_before:.1f} at {budgets[0]:,}, "
                      f"{d_after:+.1f} ± {e_after:.1f} at {budgets[1]:,}: {judged}")
-    changes = sum(w.endswith("a change") for w in swaps)
     verdict = ("The ranking is the same at both budgets." if not swaps else
                f"{len(swaps)} pair(s) in another order, {changes} of them beyond twice the seeds' standard error.")
     return "\n".join([*lines, "", verdict, *([""] + swaps if swaps else [])])
@@ -103,17 +104,19 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="Markdown file to write (default: print)")
     args = ap.parse_args()
     try:
+        if args.out is not None:
+            check_writable(args.out)
         short_runs, long_runs = read_runs(args.short), read_runs(args.long)
     except BailError as e:
         fail(str(e))
     if not short_runs or not long_runs:
         fail(f"{args.short if not short_runs else args.long}: no finished runs under runs/<batch>/<variant>/s<seed>")
     budgets = budget(short_runs), budget(long_runs)
+    if budgets[0] >= budgets[1]:
+        fail(f"{args.short} ran {budgets[0]:,} updates and {args.long} {budgets[1]:,}: the first must be the shorter")
     # a run of fewer updates in the long sweep is one copied in and not extended yet
     left_out = sum(int(r.updates[-1]) < budgets[1] for r in long_runs)
     long_runs = [r for r in long_runs if int(r.updates[-1]) == budgets[1]]
-    if budgets[0] >= budgets[1]:
-        fail(f"{args.short} ran {budgets[0]:,} updates and {args.long} {budgets[1]:,}: the first must be the shorter")
     both = {(r.batch, r.algo) for r in short_runs} & {(r.batch, r.algo) for r in long_runs}
     batches = sorted({b for b, _ in both})
     if not batches:
@@ -132,7 +135,7 @@ def main() -> None:
             parts += ["", section(batch, figure, methods, short, long, budgets)]
     text = "\n".join(parts) + "\n"
     if args.out:
-        args.out.write_text(text)
+        write_text(args.out, text)
     else:
         print(text, end="")
 

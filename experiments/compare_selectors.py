@@ -37,6 +37,7 @@ from typing import NoReturn
 import numpy as np
 
 from bail.errors import BailError
+from bail.files import check_writable, write_text
 from bail.report import Run, read_runs, second_half, second_half_trend
 from bail.sweep.grid import sweep_from_spec
 
@@ -163,6 +164,8 @@ def main() -> None:
     args = ap.parse_args()
     sweep = args.sweep.expanduser()
     try:
+        if args.out is not None:
+            check_writable(args.out)
         runs = read_runs(sweep)
         batches = sorted(set(sweep_batches(sweep)) | {r.batch for r in runs})
     except BailError as e:
@@ -178,7 +181,7 @@ def main() -> None:
             + trend_table(runs, batches, args.reference) + "\n")
     print(text, end="")
     if args.out:
-        args.out.write_text(text)
+        write_text(args.out, text)
 
 
 if __name__ == "__main__":

@@ -110,7 +110,9 @@ def test_compare_selectors_says_where_a_curve_still_changes(tmp_path):
 
 def test_compare_selectors_refuses_in_one_line(tmp_path):
     lay_run(tmp_path, "A", "bail", 0, [1.0, 2.0])
-    for args in ([tmp_path / "empty"], [tmp_path]):  # no runs; no runs of the reference bail-paper
+    (tmp_path / "a-file").write_text("")
+    # no runs; no runs of the reference bail-paper; an --out that cannot be written
+    for args in ([tmp_path / "empty"], [tmp_path], [tmp_path, "--reference", "bail", "--out", tmp_path / "a-file" / "x.md"]):
         r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", *args],
                            capture_output=True, text=True)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
@@ -279,8 +281,9 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
     assert "2 pair(s) in another order, 1 of them beyond twice the seeds' standard error." in last
     assert "- B above A: -13.0 ± 5.4 at 4, +23.0 ± 5.4 at 8: a change" in last
     assert "- D above C: -5.0 ± 1.0 at 4, +10.0 ± 30.0 at 8: within the seeds' noise" in last
-    # the same budget twice, or no runs: one line, exit 2
-    for args in ([short, short], [tmp_path / "empty", long]):
+    # the same budget twice, no runs, or an --out that cannot be written: one line, exit 2
+    (tmp_path / "a-file").write_text("")
+    for args in ([short, short], [tmp_path / "empty", long], [short, long, "--out", tmp_path / "a-file" / "x.md"]):
         r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", *args], capture_output=True, text=True)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
         assert r.stderr.startswith("budget_check: ")
