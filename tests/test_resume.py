@@ -62,3 +62,29 @@ def test_resume_errors(tiny_h5, tmp_path, capsys):
     capsys.readouterr()
     assert main(["train", "--resume", "--out", str(run), "--quiet"]) == 2
     assert "state.safetensors" in capsys.readouterr().err
+
+
+def test_resume_refuses_evaluations_without_their_state_and_keeps_them(tiny_h5, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--dataset", str(tiny_h5), "--out", str(run), "--algo", "bc", "--updates", "150",
+                 "--eval-every", "50", "--episodes", "1", "--quiet"]) == 0
+    # what an export under docs/results keeps of a run: its small files, no state, no policy
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in ("config.json", "metrics.csv", "timings.csv"):
+        (copy / name).write_bytes((run / name).read_bytes())
+    kept = (copy / "metrics.csv").read_bytes()
+    for extra in ([], ["--updates", "300"]):
+        capsys.readouterr()
+        assert main(["train", "--resume", "--out", str(copy), "--quiet", *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "3 evaluations" in err and "state.safetensors" in err
+        assert (copy / "metrics.csv").read_bytes() == kept
+        assert sorted(p.name for p in copy.iterdir()) == ["config.json", "metrics.csv", "timings.csv"]
+    # a run killed between its first row and its first state has nothing to lose: it starts again
+    first = tmp_path / "first"
+    first.mkdir()
+    (first / "config.json").write_bytes((run / "config.json").read_bytes())
+    (first / "metrics.csv").write_text("\n".join((run / "metrics.csv").read_text().splitlines()[:2]) + "\n")
+    assert main(["train", "--resume", "--out", str(first), "--quiet"]) == 0
+    assert (first / "metrics.csv").read_bytes() == (run / "metrics.csv").read_bytes()

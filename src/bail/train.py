@@ -217,6 +217,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     stored = None
     if resume:
         stored = read_config(out)
+        _check_state_kept(out)
         config = stored if config is None else _resumed_config(stored, config, out)
         if batch is None and _recorded_dataset(out) == IN_MEMORY:
             raise ConfigError(f"{out}: this run trained on a batch in memory: pass the same batch again to resume it")
@@ -327,6 +328,21 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, [_numbers(row) for row in metrics], selected, policy)
+
+
+def _check_state_kept(out: Path) -> None:
+    """CheckpointError when ``out`` records evaluations but not the training state they were
+    reached with. A run saves its state after each evaluation's row, so without
+    ``state.safetensors`` at most the first row can exist; more is a copy of a run's small files
+    (an export under docs/results) or a run whose state was deleted, and training it from the
+    start there would overwrite the evaluations it records."""
+    if (out / "state.safetensors").exists() or not (out / "metrics.csv").exists():
+        return
+    rows = _read_rows(out / "metrics.csv", 1 << 62)
+    if len(rows) > 1:
+        raise CheckpointError(f"{out}: metrics.csv records {len(rows)} evaluations but there is no "
+                              "state.safetensors to resume them from (a copy of a run's small files?); "
+                              "train the run again in another --out")
 
 
 def _recorded_dataset(out: Path) -> str | None:
