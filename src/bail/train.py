@@ -103,13 +103,14 @@ def read_config(out: Path) -> TrainConfig:
         raise CheckpointError(f"{out / 'config.json'}: unreadable ({e})") from None
 
 
-def _read_rows(path: Path, upto: int) -> list[dict]:
-    """Rows of a CSV written by this module with update <= upto."""
+def _read_rows(path: Path, upto: int | None = None) -> list[dict]:
+    """Rows of a CSV written by this module with update <= upto (all rows when upto is None)."""
     try:
         with open(path, newline="") as f:
-            return [row for row in csv.DictReader(f) if int(row["update"]) <= upto]
+            rows = [(int(row["update"]), row) for row in csv.DictReader(f)]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{path}: unreadable ({e})") from None
+    return [row for update, row in rows if upto is None or update <= upto]
 
 
 @dataclass
@@ -149,7 +150,7 @@ def load_policy(path: str | Path):
     path = Path(path)
     if path.is_dir():
         if not (path / "policy.safetensors").exists() and (path / "config.json").exists():
-            done = [r["update"] for r in _read_rows(path / "metrics.csv", 1 << 62)] if (
+            done = [r["update"] for r in _read_rows(path / "metrics.csv")] if (
                 path / "metrics.csv").exists() else []
             where = f"after {done[-1]} updates" if done else "before its first evaluation"
             raise CheckpointError(f"{path}: the run stopped {where} and has no final policy yet; finish it with: "
@@ -338,7 +339,7 @@ def _check_state_kept(out: Path) -> None:
     start there would overwrite the evaluations it records."""
     if (out / "state.safetensors").exists() or not (out / "metrics.csv").exists():
         return
-    rows = _read_rows(out / "metrics.csv", 1 << 62)
+    rows = _read_rows(out / "metrics.csv")
     if len(rows) > 1:
         raise CheckpointError(f"{out}: metrics.csv records {len(rows)} evaluations but there is no "
                               "state.safetensors to resume them from (a copy of a run's small files?); "
