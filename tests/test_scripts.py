@@ -272,12 +272,14 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
     lay_run(long, "X", "E", 0, [1000.0] * 8)  # only at the long budget: left out
     lay_run(long, "X", "F", 0, [1000.0] * 4)  # a short run not extended yet: left out
     lay_run(short, "X", "F", 0, [1000.0] * 4)
+    lay_run(short, "X", "A", 2, [1000.0] * 4)  # a seed not run at the long budget yet: left out
     r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", short, long],
                        capture_output=True, text=True, check=True)
     last = r.stdout.split("## Mean over the second half")[0]
     assert "| B | 92.0 ± 2.0 (2) | 2 | 125.0 ± 5.0 (2) | 1 |" in last
     assert "| D | 45.0 ± 1.0 (2) | 4 | 70.0 ± 30.0 (2) | 3 |" in last
     assert "| E |" not in r.stdout and "| F |" not in r.stdout and f"Left out: 1 run(s) of {long}" in r.stdout
+    assert f"Left out: 1 run(s) of {short} whose seed" in r.stdout  # A's seed 2
     assert "2 pair(s) in another order, 1 of them beyond twice the seeds' standard error." in last
     assert "- B above A: -13.0 ± 5.4 at 4, +23.0 ± 5.4 at 8: a change" in last
     assert "- D above C: -5.0 ± 1.0 at 4, +10.0 ± 30.0 at 8: within the seeds' noise" in last
