@@ -281,19 +281,24 @@ name = "tiny"
     started.mkdir(parents=True)
     (started / "config.json").write_text("{}")
     (started / "metrics.csv").write_text("update,return_mean,return_std\n20,1.5,0.0\n")
+    copied = out / "runs" / "tiny" / "bcq" / "s1"  # two evaluations and no state.safetensors: a copy
+    copied.mkdir(parents=True)
+    (copied / "config.json").write_text("{}")
+    (copied / "metrics.csv").write_text("update,return_mean,return_std\n20,1.5,0.0\n40,2.5,0.0\n")
     before = sorted(p.relative_to(out) for p in out.rglob("*"))
 
     assert main(["sweep", "--config", str(toml), "--out", str(out), "--status"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert [line.split("  ")[0].strip() for line in lines[:-1]] == [
         "started, 300 of 500 steps", "to do", "to do", "to do", "to do",  # the collection, then BCQ before BC
-        "started, 20 of 40 updates", "to do", "to do", "done"]
+        "started, 20 of 40 updates",
+        "refused, 2 evaluations without their state.safetensors (a copy of a run's small files?)", "to do", "done"]
     assert [line.split("  ")[-1].strip() for line in lines[:-1]] == [
         "collect Hopper-v5-ddpg-sigma0.5-b0", "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s0",
         "train Hopper-v5-ddpg-sigma0.5-b0/bcq/s1", "train Hopper-v5-ddpg-sigma0.5-b0/bc/s0",
         "train Hopper-v5-ddpg-sigma0.5-b0/bc/s1", "train tiny/bcq/s0", "train tiny/bcq/s1", "train tiny/bc/s0",
         "train tiny/bc/s1"]
-    assert lines[-1] == f"sweep s in {out}: 1 done, 2 started, 6 to do, of 9 cells"
+    assert lines[-1] == f"sweep s in {out}: 1 done, 2 started, 1 refused, 5 to do, of 9 cells"
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
     # --batch: the cells of the named batches alone; an unknown name is one line, exit 2
     assert main(["sweep", "--config", str(toml), "--out", str(out), "--status", "--batch", "tiny"]) == 0

@@ -395,8 +395,9 @@ def cmd_sweep(args) -> None:
         width = max((len(state) for state, _ in rows), default=0)
         for state, label in rows:
             print(f"{state:<{width}}  {label}")
-        counts = {s: sum(state.startswith(s) for state, _ in rows) for s in ("done", "started", "to do")}
-        print(f"sweep {sweep.name} in {out}: {counts['done']} done, {counts['started']} started, "
+        counts = {s: sum(state.startswith(s) for state, _ in rows) for s in ("done", "started", "refused", "to do")}
+        refused = f"{counts['refused']} refused, " if counts["refused"] else ""
+        print(f"sweep {sweep.name} in {out}: {counts['done']} done, {counts['started']} started, {refused}"
               f"{counts['to do']} to do, of {len(rows)} cells")
         return
     args.on_interrupt = lambda: (f"finished cells are saved in {out} (half-done ones resume from their checkpoints); "

@@ -331,17 +331,21 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     return RunResult(out, config, [_numbers(row) for row in metrics], selected, policy)
 
 
-def _check_state_kept(out: Path) -> None:
-    """CheckpointError when ``out`` records evaluations but not the training state they were
-    reached with. A run saves its state after each evaluation's row, so without
-    ``state.safetensors`` at most the first row can exist; more is a copy of a run's small files
-    (an export under docs/results) or a run whose state was deleted, and training it from the
-    start there would overwrite the evaluations it records."""
+def evaluations_without_state(out: Path) -> int:
+    """The number of evaluations ``out``'s metrics.csv records when it has no
+    ``state.safetensors`` to resume them from, 0 when it has one or no metrics. A run saves its
+    state after each evaluation's row, so without the state at most the first row can exist; more
+    is a copy of a run's small files (an export under docs/results) or a run whose state was
+    deleted, which training from the start there would overwrite."""
     if (out / "state.safetensors").exists() or not (out / "metrics.csv").exists():
-        return
-    rows = _read_rows(out / "metrics.csv")
-    if len(rows) > 1:
-        raise CheckpointError(f"{out}: metrics.csv records {len(rows)} evaluations but there is no "
+        return 0
+    return len(_read_rows(out / "metrics.csv"))
+
+
+def _check_state_kept(out: Path) -> None:
+    """CheckpointError when ``out`` records evaluations but not the state they were reached with."""
+    if (n := evaluations_without_state(out)) > 1:
+        raise CheckpointError(f"{out}: metrics.csv records {n} evaluations but there is no "
                               "state.safetensors to resume them from (a copy of a run's small files?); "
                               "train the run again in another --out")
 

@@ -355,9 +355,13 @@ def _steps_done(checkpoint: Path) -> int | None:
 
 def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
     """(state, cell label) of every cell, in the order :func:`run_sweep` would run them; the state
-    is ``done``, ``started`` (a checkpoint it resumes from, with the steps or updates done) or
-    ``to do``. Reads only file names, ``metrics.csv`` and checkpoint headers: safe beside a
-    running sweep. Raises ConfigError when ``out`` holds a different sweep."""
+    is ``done``, ``started`` (a checkpoint it resumes from, with the steps or updates done),
+    ``refused`` (evaluations without the state to resume them, which running the cell refuses:
+    :func:`bail.train.evaluations_without_state`) or ``to do``. Reads only file names,
+    ``metrics.csv`` and checkpoint headers: safe beside a running sweep. Raises ConfigError when
+    ``out`` holds a different sweep."""
+    from bail.train import evaluations_without_state
+
     _new_spec(sweep, Path(out))
     cells: list[CollectCell | TrainCell] = [*sweep.collect, *sweep.train]
     rows = []
@@ -367,6 +371,8 @@ def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
         elif isinstance(cell, CollectCell) and cell.checkpoint.exists():
             steps = _steps_done(cell.checkpoint)
             state = "started" if steps is None else f"started, {steps} of {cell.config.steps} steps"
+        elif isinstance(cell, TrainCell) and cell.started and (lost := evaluations_without_state(cell.out)) > 1:
+            state = f"refused, {lost} evaluations without their state.safetensors (a copy of a run's small files?)"
         elif isinstance(cell, TrainCell) and cell.started:
             done = _updates_done(cell.out)
             state = "started" if done is None else f"started, {done} of {cell.config.updates} updates"
