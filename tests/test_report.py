@@ -92,6 +92,19 @@ def test_plot_cli_normalised(tmp_path, capsys):
     assert (tmp_path / "c.png").stat().st_size > 0
 
 
+def test_every_method_figure_names_its_curves_as_the_tables_name_the_columns(tmp_path, monkeypatch):
+    # a variant of bail beside bail: "BAIL" would not say which one; the paper's figures keep its legends
+    columns = ["bail-paper", "bail", "bc", "pbc"]
+    for algo in columns:
+        write_run(tmp_path / "runs" / "b1" / algo / "s0", "bail" if algo == "bail-paper" else algo, 0, [1.0, 2.0])
+    tmp_path.joinpath("sweep.json").write_text(json.dumps({"name": "t", "algos": columns}))
+    drawn = {}
+    monkeypatch.setattr(bail.report, "plot_curves", lambda panels, _b, path, *a, **k: drawn.update({path.name: panels}))
+    report(tmp_path)
+    assert sorted(drawn["learning_curves.png"]["b1"]) == sorted(f"{c} (1 seed)" for c in columns)
+    assert sorted(drawn["fig2_learning_curves.png"]["b1"]) == ["BAIL (1 seed)", "BC (1 seed)"]
+
+
 def test_titles_and_legends_keep_off_the_figure_edges(tmp_path):
     x = np.arange(5.0)
     for n in (1, 3):  # one panel: the report's titles are wider than it

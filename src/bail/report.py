@@ -407,7 +407,8 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
                 n = min((len(r.returns) for r in group), default=0)
                 if n:
                     y = np.stack([r.returns[:n] for r in group])
-                    label = f"{legend(a)} ({len(group)} seed{'s' if len(group) > 1 else ''})"
+                    # the every-method figure names its curves as the tables name their columns
+                    label = f"{legend(a) if compared else a} ({len(group)} seed{'s' if len(group) > 1 else ''})"
                     curves[label] = (group[0].updates[:n], y.mean(0), y.std(0), present.index(a))
             if curves:
                 panels[b] = curves
