@@ -64,6 +64,11 @@ def difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(a.mean() - b.mean()), float(np.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b)))
 
 
+def _plus_minus(d: float, e: float) -> str:
+    """The difference ± its standard error; the difference alone where there is no error."""
+    return f"{d:+.1f}" if np.isnan(e) else f"{d:+.1f} ± {e:.1f}"
+
+
 def budget(runs: list[Run]) -> int:
     """The sweep's number of updates: the last evaluated update of its longest run."""
     return max(int(r.updates[-1]) for r in runs)
@@ -90,8 +95,8 @@ def section(batch: str, figure: str, methods: list[str], short: dict, long: dict
         judged = "unjudged (one seed)" if np.isnan(e_after) else (
             "a change" if d_after > NOISE * e_after else "within the seeds' noise")
         changes += judged == "a change"
-        swaps.append(f"- {up} above {down}: {d_before:+.1f} ± {e_before:.1f} at {budgets[0]:,}, "
-                     f"{d_after:+.1f} ± {e_after:.1f} at {budgets[1]:,}: {judged}")
+        swaps.append(f"- {up} above {down}: {_plus_minus(d_before, e_before)} at {budgets[0]:,}, "
+                     f"{_plus_minus(d_after, e_after)} at {budgets[1]:,}: {judged}")
     verdict = ("The ranking is the same at both budgets." if not swaps else
                f"{len(swaps)} pair(s) in another order, {changes} of them beyond twice the seeds' standard error.")
     return "\n".join([*lines, "", verdict, *([""] + swaps if swaps else [])])

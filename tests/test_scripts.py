@@ -273,6 +273,9 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
     lay_run(long, "X", "F", 0, [1000.0] * 4)  # a short run not extended yet: left out
     lay_run(short, "X", "F", 0, [1000.0] * 4)
     lay_run(short, "X", "A", 2, [1000.0] * 4)  # a seed not run at the long budget yet: left out
+    for variant, before, after in (("A", 10.0, 5.0), ("B", 5.0, 10.0)):  # one seed: no error to judge by
+        lay_run(short, "Y", variant, 0, [before] * 4)
+        lay_run(long, "Y", variant, 0, [after] * 8)
     r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", short, long],
                        capture_output=True, text=True, check=True)
     last = r.stdout.split("## Mean over the second half")[0]
@@ -283,6 +286,7 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
     assert "2 pair(s) in another order, 1 of them beyond twice the seeds' standard error." in last
     assert "- B above A: -13.0 ± 5.4 at 4, +23.0 ± 5.4 at 8: a change" in last
     assert "- D above C: -5.0 ± 1.0 at 4, +10.0 ± 30.0 at 8: within the seeds' noise" in last
+    assert "- B above A: -5.0 at 4, +5.0 at 8: unjudged (one seed)" in last
     # the same budget twice, no runs, or an --out that cannot be written: one line, exit 2
     (tmp_path / "a-file").write_text("")
     for args in ([short, short], [tmp_path / "empty", long], [short, long, "--out", tmp_path / "a-file" / "x.md"]):
