@@ -97,7 +97,8 @@ def _write_hdf5(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str
 
 def _write_npz(batch: Batch, attrs: dict[str, Any], tmp: Path, compression: str | None,
                extra: dict[str, np.ndarray]) -> None:
-    arrays = {key: getattr(batch, key) for key in KEYS} | extra
+    # Any, not ndarray: numpy 2.4's stub of savez would check the values against allow_pickle: bool
+    arrays: dict[str, Any] = {key: getattr(batch, key) for key in KEYS} | extra
     arrays[NPZ_ATTRS_KEY] = np.array(json.dumps(batch.attrs, default=json_default))
     with open(tmp, "wb") as f:  # a file object, so numpy does not append ".npz" to the name
         (np.savez_compressed if compression else np.savez)(f, **arrays)
