@@ -55,7 +55,7 @@ def test_report_gives_normalised_scores_and_compares_with_its_baseline(tmp_path)
     report(exp)
     md = (exp / "report" / "table1.md").read_text()
     # Table 1 says which columns it takes: beside a variant such as bail-paper, "BAIL" is ambiguous
-    assert "its BCQ, BC and BAIL are the columns `bcq`, `bc` and `bail`" in md.split("## All algorithms")[0]
+    assert "with BC added: its BCQ, BC and BAIL are the columns `bcq`, `bc` and `bail`" in md.split("## All algorithms")[0]
     # the behaviour's first half (steps ≤ 20: mean 200), its final policy, each method's mean final against it
     assert "| b1 | 200.0 | 1000.0 | +10.0 % | +40.0 % |" in md and "| b2 | " not in md.split("## Against the behaviour")[1].split("##")[0]
     lo, hi = HOPPER
