@@ -36,7 +36,7 @@ def border_score(returns, values, xp=np):
     V = xp.asarray(values, xp.float64 if xp is np else None)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = G / V
-    at_zero = xp.where(G == 0, 1.0, xp.sign(G) * xp.inf)
+    at_zero = xp.where(G > 0, xp.inf, xp.where(G < 0, -xp.inf, 1.0))
     return xp.where(V > 0, ratio, xp.where(V < 0, 2.0 - ratio, at_zero))
 
 
