@@ -68,6 +68,26 @@ def test_report_gives_normalised_scores_and_compares_with_its_baseline(tmp_path)
     assert "| +13.6 % | +0.0 % (b2) | 2 |" in row
 
 
+def test_environment_tables_mark_a_method_that_ran_on_only_some_of_the_batches(tmp_path):
+    exp = tmp_path / "exp"
+    for batch, algo, final in [("b1", "bail", 100.0), ("b2", "bail", 300.0), ("b1", "late", 500.0)]:
+        write_run(exp / "runs" / batch / algo / "s0", algo, 0, [0.0, final])
+    report(exp)
+    md = (exp / "report" / "table1.md").read_text()
+    assert "A cell marked † pools fewer" in md.split("## Table 1")[0]
+    # every environment-level table: bail pools b1 and b2 (mean 200, std 100), late b1 alone, marked
+    for table in ("## All algorithms", "## Second half of training"):
+        row = next(x for x in md.split(table)[1].splitlines() if x.startswith("| Hopper-v5 |"))
+        assert row.split(" | ")[1:] == ["200.0 ± 100.0 (2)", "500.0 ± 0.0 (1) † |"], (table, row)
+    iqm = next(x for x in md.split("## Interquartile mean")[1].splitlines() if x.startswith("| Hopper-v5 |"))
+    assert iqm.endswith("(1) † |") and iqm.count("†") == 1
+    per_batch = md.split("## Per batch")[1]
+    assert "†" not in per_batch and "| b1 | — | 100.0 ± 0.0 (1) | 500.0 ± 0.0 (1) |" in per_batch
+    write_run(exp / "runs" / "b2" / "late" / "s0", "late", 0, [0.0, 700.0])
+    report(exp)
+    assert "†" not in (exp / "report" / "table1.md").read_text()
+
+
 def test_plot_draws_each_batch_in_its_own_panel_and_normalises(tmp_path, monkeypatch):
     runs = [write_run(tmp_path / f"{algo}{seed}{dataset}", algo, seed, [100.0 + seed, 200.0 + seed], dataset=dataset)
             for dataset in ("one.h5", "two.h5") for algo in ("bail", "bc") for seed in (0, 1)]
