@@ -275,9 +275,11 @@ def test_info_describes_a_batch(tmp_path, capsys):
     b.next_observations = b.next_observations.copy()  # (a view of the observations)
     b.next_observations[599] += 1.0
     b.attrs.update(agent="ddpg", noise=0.5, steps=1000, seed=3, command="bail collect ...",
-                   final_policy_mean=123.4, final_policy_std=5.6, eval_steps=[500, 1000])
+                   final_policy_mean=123.4, final_policy_std=5.6, eval_steps=[500, 1000],
+                   host={"cpu": "Some CPU", "isa": ["avx", "avx2"], "machine": "x86_64", "cores": 2})
     save_batch(b, tmp_path / "b.h5")
     out = run_ok(["info", str(tmp_path / "b.h5")], capsys)
+    assert re.search(r"\n  host +Some CPU \(x86_64, 2 cores; avx avx2\)\n", out)
     assert "transitions:      1000" in out and "Hopper-v5" in out
     assert "5: 1 terminated, 2 truncated, 2 ending without a flag" in out
     assert "final policy:     123.4 ± 5.6 (2 evaluations" in out and re.search(r"\n  noise +0.5\n", out)
@@ -289,6 +291,7 @@ def test_info_describes_a_batch(tmp_path, capsys):
     assert d["episode_return"]["mean"] == pytest.approx(np.mean(returns))
     assert d["episode_return"]["max"] == pytest.approx(max(returns))
     assert d["episode_length"]["min"] == 100 and d["collection"]["seed"] == 3
+    assert d["collection"]["host"]["isa"] == ["avx", "avx2"]
     assert "final policy:" in run_ok(["info", "shipped"], capsys)
     run_user_error(["info", str(tmp_path / "missing.h5")], capsys)
 

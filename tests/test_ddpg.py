@@ -1,5 +1,8 @@
 """Tests for bail.agents.ddpg (device replay, jitted updates) and bail.collect (batch recording)."""
 
+import os
+import platform
+
 import numpy as np
 import pytest
 
@@ -7,6 +10,7 @@ from bail.agents import DDPG, make_agent
 from bail.agents.base import ReplayBuffer, _write_chunk
 from bail.agents.ddpg import update_many
 from bail.collect import CollectConfig, collect, final_policy_stats
+from bail.data.io import load_batch, save_batch
 from bail.errors import ConfigError
 
 OBS_DIM, LOW, HIGH = 11, -np.ones(3, np.float32), np.ones(3, np.float32)
@@ -132,7 +136,7 @@ def test_collect_buffer_order_and_flags(tiny_batch):
     assert np.mean(np.abs(b.actions[TINY.start_steps:]) == 1) > 0.05
 
 
-def test_collect_attrs(tiny_batch):
+def test_collect_attrs(tiny_batch, tmp_path):
     a = tiny_batch.attrs
     for key, value in dict(env_id="Hopper-v5", agent="ddpg", noise=0.5, seed=0, steps=1500,
                            start_steps=500).items():
@@ -142,8 +146,11 @@ def test_collect_attrs(tiny_batch):
     # The last 10 % of 1500 steps holds only the evaluation at 1500.
     assert a["final_policy_mean"] == a["eval_returns"][-1] and a["final_policy_std"] == 0.0
     assert isinstance(a["version"], str)
-    import json
-    json.dumps(a)
+    # the machine it ran on, as the process saw it: its architecture and the cores it may use
+    assert a["host"]["machine"] == platform.machine() and a["host"]["cores"] == len(os.sched_getaffinity(0))
+    for suffix in (".h5", ".npz"):
+        save_batch(tiny_batch, tmp_path / f"b{suffix}")
+        assert load_batch(tmp_path / f"b{suffix}").attrs["host"] == a["host"]
 
 
 def test_final_policy_stats_uses_the_last_tenth():

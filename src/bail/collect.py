@@ -35,6 +35,7 @@ from bail.envs import env_spaces, make_env
 from bail.errors import CheckpointError, ConfigError
 from bail.evaluate import evaluate, single_thread_blas
 from bail.files import check_writable
+from bail.host import host
 from bail.nets import load_tensors, save_tensors
 
 EVAL_SEED_OFFSET = 100  # evaluation envs use seed + 100 + i, as in Fujimoto et al.'s TD3/DDPG code
@@ -95,7 +96,8 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     batch ends with a flag. ``attrs`` records the configuration, the evaluation curve
     (``eval_steps``, ``eval_returns``: mean undiscounted return of ``eval_episodes`` episodes) and
     ``final_policy_mean`` / ``final_policy_std``; its ``start_steps`` is the number actually used
-    (the agent's default when the config leaves it None).
+    (the agent's default when the config leaves it None); ``host`` the machine that finished it
+    (bail.host), since a collection is the same batch again only on the same CPU and cores.
 
     With ``checkpoint``, the whole collection state (buffer so far, agent, random generators,
     evaluations) is written atomically to that file at the first episode end after every
@@ -177,7 +179,7 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
         "steps": int(c.steps), "start_steps": int(start_steps), "eval_every": int(c.eval_every),
         "eval_episodes": int(c.eval_episodes), "final_policy_mean": final_mean,
         "final_policy_std": final_std, "eval_steps": eval_steps, "eval_returns": eval_returns,
-        "version": bail.__version__,
+        "version": bail.__version__, "host": host(),
     }
     return Batch(observations, actions, rewards, next_observations, terminals, timeouts, attrs)
 

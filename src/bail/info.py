@@ -13,7 +13,7 @@ from bail.data.batch import Batch
 SELECTION_KEYS = ("algo", "rule", "seed", "selected", "source_size", "clip")
 # Batch attributes that describe the collection (bail.collect.collect writes them), in print order.
 COLLECTION_KEYS = ("agent", "noise", "steps", "seed", "start_steps", "eval_every", "eval_episodes",
-                   "final_fraction", "command", "version")
+                   "final_fraction", "command", "version", "host")
 
 
 def _stats(x: np.ndarray) -> dict[str, float] | None:
@@ -93,6 +93,16 @@ def format_run(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _setting(key: str, value: Any) -> str:
+    """A collection setting as ``bail info`` prints it: the host (bail.host) on one line, any
+    other value as it is."""
+    if key == "host" and isinstance(value, dict):
+        isa = value.get("isa")
+        return (f"{value.get('cpu') or 'unknown CPU'} ({value.get('machine')}, {value.get('cores')} cores; "
+                f"{' '.join(map(str, isa)) if isinstance(isa, list) else 'vector extensions unknown'})")
+    return str(value)
+
+
 def format_description(d: dict[str, Any]) -> str:
     """``describe_batch``'s dict as the lines ``bail info`` prints."""
     def stats(s: dict | None, fmt: str = ".1f") -> str:
@@ -124,7 +134,7 @@ def format_description(d: dict[str, Any]) -> str:
     if d["collection"]:
         lines.append("collection:" + (" (of the source batch)" if sel is not None else ""))
         width = max(map(len, d["collection"]))
-        lines += [f"  {k:<{width}}  {v}" for k, v in d["collection"].items()]
+        lines += [f"  {k:<{width}}  {_setting(k, v)}" for k, v in d["collection"].items()]
     else:
         lines.append("collection:       unknown (no collection settings stored with the batch)")
     fp = d["final_policy"]
