@@ -68,13 +68,13 @@ def test_report_gives_normalised_scores_and_compares_with_its_baseline(tmp_path)
     assert "| +13.6 % | +0.0 % (b2) | 2 |" in row
 
 
-def test_environment_tables_mark_a_method_that_ran_on_only_some_of_the_batches(tmp_path):
+def test_environment_tables_mark_a_method_that_weighs_the_batches_otherwise_than_another(tmp_path):
     exp = tmp_path / "exp"
     for batch, algo, final in [("b1", "bail", 100.0), ("b2", "bail", 300.0), ("b1", "late", 500.0)]:
         write_run(exp / "runs" / batch / algo / "s0", algo, 0, [0.0, final])
     report(exp)
     md = (exp / "report" / "table1.md").read_text()
-    assert "A cell marked † pools fewer" in md.split("## Table 1")[0]
+    assert "A cell marked † weighs its environment's batches otherwise" in md.split("## Table 1")[0]
     # every environment-level table: bail pools b1 and b2 (mean 200, std 100), late b1 alone, marked
     for table in ("## All algorithms", "## Second half of training"):
         row = next(x for x in md.split(table)[1].splitlines() if x.startswith("| Hopper-v5 |"))
@@ -84,6 +84,17 @@ def test_environment_tables_mark_a_method_that_ran_on_only_some_of_the_batches(t
     per_batch = md.split("## Per batch")[1]
     assert "†" not in per_batch and "| b1 | — | 100.0 ± 0.0 (1) | 500.0 ± 0.0 (1) |" in per_batch
     write_run(exp / "runs" / "b2" / "late" / "s0", "late", 0, [0.0, 700.0])
+    report(exp)
+    assert "†" not in (exp / "report" / "table1.md").read_text()
+    # a second seed of bail on b2 alone: the most runs a column has are 1 on b1 and 2 on b2, which
+    # late's 1:1 does not follow
+    write_run(exp / "runs" / "b2" / "bail" / "s1", "bail", 1, [0.0, 500.0])
+    report(exp)
+    row = next(x for x in (exp / "report" / "table1.md").read_text().split("## All algorithms")[1].splitlines()
+               if x.startswith("| Hopper-v5 |"))
+    assert row.split(" | ")[1:] == ["300.0 ± 163.3 (3)", "600.0 ± 100.0 (2) † |"], row
+    # bail's second seed on b1 too: two seeds a batch against late's one weigh the batches alike
+    write_run(exp / "runs" / "b1" / "bail" / "s1", "bail", 1, [0.0, 900.0])
     report(exp)
     assert "†" not in (exp / "report" / "table1.md").read_text()
 
