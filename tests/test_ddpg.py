@@ -146,6 +146,8 @@ def test_collect_attrs(tiny_batch, tmp_path):
     # The last 10 % of 1500 steps holds only the evaluation at 1500.
     assert a["final_policy_mean"] == a["eval_returns"][-1] and a["final_policy_std"] == 0.0
     assert isinstance(a["version"], str)
+    import json
+    json.dumps(a)
     # the machine it ran on, as the process saw it: its architecture and the cores it may use
     assert a["host"]["machine"] == platform.machine() and a["host"]["cores"] == len(os.sched_getaffinity(0))
     for suffix in (".h5", ".npz"):

@@ -347,7 +347,7 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
         """``cell`` of an environment-level table, marked † where ``algo``'s runs weigh the
         environment's batches otherwise than the most runs any column has on each (a batch, or some
         of its seeds, not run yet), so that its figure is not comparable with its neighbours'."""
-        return f"{cell} †" if (env, algo) in partial and cell != "—" else cell
+        return f"{cell} †" if (env, algo) in partial else cell
 
     written = []
 
