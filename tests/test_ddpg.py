@@ -1,5 +1,6 @@
 """Tests for bail.agents.ddpg (device replay, jitted updates) and bail.collect (batch recording)."""
 
+import json
 import os
 import platform
 
@@ -146,8 +147,7 @@ def test_collect_attrs(tiny_batch, tmp_path):
     # The last 10 % of 1500 steps holds only the evaluation at 1500.
     assert a["final_policy_mean"] == a["eval_returns"][-1] and a["final_policy_std"] == 0.0
     assert isinstance(a["version"], str)
-    import json
-    json.dumps(a)
+    json.dumps(a)  # the attributes a batch's JSON is written from
     # the machine it ran on, as the process saw it: its architecture and the cores it may use
     assert a["host"]["machine"] == platform.machine() and a["host"]["cores"] == len(os.sched_getaffinity(0))
     for suffix in (".h5", ".npz"):
