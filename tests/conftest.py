@@ -1,5 +1,8 @@
 import math
 import os
+import runpy
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -80,3 +83,27 @@ def run_user_error(argv, capsys):
     assert len(err.strip().splitlines()) == 1 and err.startswith("bail: error:"), err
     assert "Traceback" not in err
     return err
+
+
+@pytest.fixture
+def script(capsys, monkeypatch):
+    """Runs a script of the checkout, `script("experiments/x.py", *args)`, as `python
+    experiments/x.py args` would but in this process, which has imported bail, JAX and matplotlib
+    once (a fresh interpreter spends seconds on that for each run): returns a CompletedProcess with
+    its exit status, stdout and stderr; check=True fails the test on a non-zero status."""
+    def run(path: str, *args, check: bool = False) -> subprocess.CompletedProcess:
+        file = Path(__file__).resolve().parents[1] / path
+        with monkeypatch.context() as m:
+            m.setattr(sys, "argv", [str(file), *map(str, args)])
+            m.syspath_prepend(str(file.parent))
+            capsys.readouterr()
+            try:
+                runpy.run_path(str(file), run_name="__main__")
+                code = 0
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            out, err = capsys.readouterr()
+        if check:
+            assert code == 0, err
+        return subprocess.CompletedProcess(file, code, out, err)
+    return run

@@ -34,6 +34,7 @@ def brute_force(batch, gamma, horizon, augment):
     timeout = ends & ~term
     m = len(r)
     G = np.zeros(m)
+    nearest: dict[int, int] = {}
     for i in range(m):
         s = i
         while s > 0 and not ends[s - 1]:
@@ -59,9 +60,11 @@ def brute_force(batch, gamma, horizon, augment):
                 if t == e:
                     if not timeout[e] or e == m - 1 and not batch.timeouts[e]:
                         break
-                    d = [np.sum((batch.observations[q].astype(np.float64)
-                                 - batch.next_observations[e]) ** 2) for q in range(s, e + 1)]
-                    t = s + int(np.argmin(d))
+                    if e not in nearest:  # the episode's state nearest its final next state
+                        d = [np.sum((batch.observations[q].astype(np.float64)
+                                     - batch.next_observations[e]) ** 2) for q in range(s, e + 1)]
+                        nearest[e] = s + int(np.argmin(d))
+                    t = nearest[e]
                 else:
                     t += 1
     return G

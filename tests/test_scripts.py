@@ -1,7 +1,6 @@
 """The analysis scripts under experiments/ and bench/ that run on bail's own files."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -21,7 +20,7 @@ def test_quarter_shares_by_hand():
     assert quarter_shares(mask) == [0.25, 0.5, 0.0, 0.25]
 
 
-def test_selection_origin_finds_the_best_episode_in_the_last_quarter(tmp_path):
+def test_selection_origin_finds_the_best_episode_in_the_last_quarter(tmp_path, script):
     # four 750-step episodes, one per quarter, ending in terminals (no augmentation); episode e
     # earns 1000^e per step, so every return of the last dwarfs every return of the others
     # (≥ 1e9 against ≤ 1e6 / (1 − 0.99) = 1e8): Highest returns keeps exactly the last quarter
@@ -33,17 +32,15 @@ def test_selection_origin_finds_the_best_episode_in_the_last_quarter(tmp_path):
                   np.zeros(m, bool), {"env_id": "Hopper-v5"})
     save_batch(batch, tmp_path / "steps.h5")
     out = tmp_path / "origin.md"
-    subprocess.run([sys.executable, ROOT / "experiments/selection_origin.py", tmp_path / "steps.h5",
-                    "--rules", "highest", "--out", out], check=True, capture_output=True)
+    script("experiments/selection_origin.py", tmp_path / "steps.h5", "--rules", "highest", "--out", out, check=True)
     row = [line for line in out.read_text().splitlines() if "| highest |" in line]
     assert row == ["| steps | highest | – | – | 25.0 % | 0.0 % | 0.0 % | 0.0 % | 100.0 % |"]
 
 
-def test_selection_origin_refuses_a_bad_batch_in_one_line(tmp_path):
+def test_selection_origin_refuses_a_bad_batch_in_one_line(tmp_path, script):
     (tmp_path / "bad.h5").write_text("not hdf5")
     for path in (tmp_path / "missing.h5", tmp_path / "bad.h5"):
-        r = subprocess.run([sys.executable, ROOT / "experiments/selection_origin.py", path],
-                           capture_output=True, text=True)
+        r = script("experiments/selection_origin.py", path)
         assert r.returncode == 2 and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("selection_origin: ")
 
@@ -62,7 +59,7 @@ def lay_run(sweep: Path, batch: str, variant: str, seed: int, returns: list[floa
     return run
 
 
-def test_compare_selectors_applies_the_rule_by_hand(tmp_path):
+def test_compare_selectors_applies_the_rule_by_hand(tmp_path, script):
     # reference: batch A 90, 110 → 100; batch B 200 (constant over training)
     for seed, g in enumerate((90.0, 110.0)):
         lay_run(tmp_path, "A", "ref", seed, [g] * 4)
@@ -76,8 +73,7 @@ def test_compare_selectors_applies_the_rule_by_hand(tmp_path):
     lay_run(tmp_path, "B", "lopsided", 0, [170.0] * 4)
     lay_run(tmp_path, "A", "partial", 0, [500.0] * 4)
     out = tmp_path / "verdict.md"
-    subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path, "--reference", "ref",
-                    "--out", out], check=True, capture_output=True)
+    script("experiments/compare_selectors.py", tmp_path, "--reference", "ref", "--out", out, check=True)
     last, late = out.read_text().split("## Mean over the second half")
     # good's curve on A rises from 60 to 120 over its second half: the verdicts say so
     assert ("| good | 120.0 (1) +20.0 % | 210.0 (1) +5.0 % | +12.5 % | +5.0 % | recommended at this budget "
@@ -89,7 +85,7 @@ def test_compare_selectors_applies_the_rule_by_hand(tmp_path):
             "(still changing on A) |") in late
 
 
-def test_compare_selectors_says_where_a_curve_still_changes(tmp_path):
+def test_compare_selectors_says_where_a_curve_still_changes(tmp_path, script):
     lay_run(tmp_path, "A", "ref", 0, [100.0] * 6)  # flat
     # riser: after half the 6 updates, (4, 90), (5, 100), (6, 110): 10 an update, a rise of 30 over
     # the 3 updates of the second half, 30 % of its mean 100, on an exact line (standard error 0)
@@ -98,8 +94,7 @@ def test_compare_selectors_says_where_a_curve_still_changes(tmp_path):
     # residuals (−18.3, 36.7, −18.3) give the slope a standard error of √2016.7 / √2 = 31.75, the
     # rise one of 95.3 = 92.2 % of the mean: not a trend
     lay_run(tmp_path, "A", "noisy", 0, [100.0, 100.0, 100.0, 80.0, 140.0, 90.0])
-    r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path, "--reference", "ref"],
-                       capture_output=True, text=True, check=True)
+    r = script("experiments/compare_selectors.py", tmp_path, "--reference", "ref", check=True)
     last, late = r.stdout.split("## Mean over the second half")
     assert "| riser | 110.0 (1) +10.0 % | +10.0 % | +10.0 % | recommended at this budget (still changing on A) |" in last
     assert "| noisy | 90.0 (1) -10.0 % | -10.0 % | -10.0 % | not recommended |" in last
@@ -108,13 +103,12 @@ def test_compare_selectors_says_where_a_curve_still_changes(tmp_path):
     assert "| ref | +0.0 % ± 0.0 |" in trend
 
 
-def test_compare_selectors_refuses_in_one_line(tmp_path):
+def test_compare_selectors_refuses_in_one_line(tmp_path, script):
     lay_run(tmp_path, "A", "bail", 0, [1.0, 2.0])
     (tmp_path / "a-file").write_text("")
     # no runs; no runs of the reference bail-paper; an --out that cannot be written
     for args in ([tmp_path / "empty"], [tmp_path], [tmp_path, "--reference", "bail", "--out", tmp_path / "a-file" / "x.md"]):
-        r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", *args],
-                           capture_output=True, text=True)
+        r = script("experiments/compare_selectors.py", *args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
         assert r.stderr.startswith("compare_selectors: ")
 
@@ -130,7 +124,7 @@ def test_export_copies_finished_bail_cells_and_d3rlpy_runs(tmp_path):
     assert not list(dest.glob("runs/**/policy.safetensors"))  # never the policies
 
 
-def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path):
+def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path, script):
     # runs on A and B only, but sweep.json defines a third batch C: no verdict yet
     # its algos name one bail no longer has (beyond's sweep.json names bail-critic): batches still read
     spec = {"name": "t", "algos": ["bail-critic"],
@@ -139,13 +133,12 @@ def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path):
     for batch in "AB":
         lay_run(tmp_path, batch, "bail-paper", 0, [100.0] * 2)
         lay_run(tmp_path, batch, "ens-min", 0, [150.0] * 2)
-    r = subprocess.run([sys.executable, ROOT / "experiments/compare_selectors.py", tmp_path],
-                       capture_output=True, text=True, check=True)
+    r = script("experiments/compare_selectors.py", tmp_path, check=True)
     assert "| variant | A | B | C | mean | worst | verdict |" in r.stdout
     assert "| ens-min | 150.0 (1) +50.0 % | 150.0 (1) +50.0 % | — | — | — | incomplete |" in r.stdout
 
 
-def test_fidelity_compares_by_hand(tmp_path):
+def test_fidelity_compares_by_hand(tmp_path, script):
     # td3bc, batch A: bail 100, 120 (mean 110, std 14.1) against d3rlpy 80, 100 (90, 14.1): +22.2 %,
     # but 20 apart is more than a seed std of 14.1: they do not agree. iql: bail 105 against d3rlpy
     # 100 (one seed each): +5 %, within 10 %. Over the second half (evaluations 3 and 4) bail's td3bc
@@ -158,8 +151,7 @@ def test_fidelity_compares_by_hand(tmp_path):
     lay_run(tmp_path, "A", "d3rlpy-iql", 0, [100.0] * 4, policy=False)
     lay_run(tmp_path, "B", "td3bc", 0, [1.0] * 4)  # no d3rlpy run on B: not compared
     out, figure = tmp_path / "fidelity.md", tmp_path / "fidelity.png"
-    subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", tmp_path, "--out", out, "--figure", figure],
-                   check=True, capture_output=True)
+    script("experiments/fidelity.py", tmp_path, "--out", out, "--figure", figure, check=True)
     rows = out.read_text().splitlines()
     assert "| A | td3bc | last evaluation | 110.0 ± 14.1 (2) | 90.0 ± 14.1 (2) | +22.2 % | no |" in rows
     assert "| A | td3bc | second-half mean | 55.0 ± 7.1 (2) | 90.0 ± 14.1 (2) | -38.9 % | no |" in rows
@@ -167,22 +159,21 @@ def test_fidelity_compares_by_hand(tmp_path):
     assert not any(r.startswith("| B ") for r in rows) and figure.stat().st_size > 0
 
 
-def test_fidelity_agrees_inside_the_seed_spread(tmp_path):
+def test_fidelity_agrees_inside_the_seed_spread(tmp_path, script):
     # bail 100, 140 (120, std 28.3) against d3rlpy 90, 110 (100, std 14.1): +20 %, but 20 apart is
     # less than the larger std, 28.3: they agree
     for seed, (g, h) in enumerate(((100.0, 90.0), (140.0, 110.0))):
         lay_run(tmp_path, "A", "td3bc", seed, [g] * 2)
         lay_run(tmp_path, "A", "d3rlpy-td3bc", seed, [h] * 2, policy=False)
-    r = subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", tmp_path], capture_output=True, text=True,
-                       check=True)
+    r = script("experiments/fidelity.py", tmp_path, check=True)
     assert "| A | td3bc | last evaluation | 120.0 ± 28.3 (2) | 100.0 ± 14.1 (2) | +20.0 % | yes |" in r.stdout
 
 
-def test_fidelity_refuses_in_one_line(tmp_path):
+def test_fidelity_refuses_in_one_line(tmp_path, script):
     lay_run(tmp_path, "A", "td3bc", 0, [1.0, 2.0])  # no d3rlpy run to compare with
     for args in ([tmp_path / "empty"], [tmp_path], [tmp_path, "--out", tmp_path / "runs" / "A" / "td3bc" / "s0" /
                                                      "metrics.csv" / "x.md"]):
-        r = subprocess.run([sys.executable, ROOT / "experiments/fidelity.py", *args], capture_output=True, text=True)
+        r = script("experiments/fidelity.py", *args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
         assert r.stderr.startswith("fidelity: ")
 
@@ -248,16 +239,15 @@ def test_d3rlpy_checkpoints_round_trip_an_optimisers_state_without_pickle():
     assert back["step"] == 5 and type(back["step"]) is int
 
 
-def test_peer_speed_refuses_a_bad_batch_in_one_line(tmp_path):
+def test_peer_speed_refuses_a_bad_batch_in_one_line(tmp_path, script):
     (tmp_path / "bad.h5").write_text("not hdf5")
     for path in (tmp_path / "missing.h5", tmp_path / "bad.h5"):
-        r = subprocess.run([sys.executable, ROOT / "bench/peer_speed.py", "--dataset", path],
-                           capture_output=True, text=True)
+        r = script("bench/peer_speed.py", "--dataset", path)
         assert r.returncode == 2 and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("peer_speed: ")
 
 
-def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
+def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path, script):
     short, long = tmp_path / "short", tmp_path / "long"
     # at 4 updates A 105 (seeds 100, 110), B 92 (90, 94), C 50, D 45 (44, 46); at 8 updates
     # B 125 (120, 130), A 102 (100, 104), D 70 (40, 100), C 60: two pairs swap.
@@ -276,8 +266,7 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
     for variant, before, after in (("A", 10.0, 5.0), ("B", 5.0, 10.0)):  # one seed: no error to judge by
         lay_run(short, "Y", variant, 0, [before] * 4)
         lay_run(long, "Y", variant, 0, [after] * 8)
-    r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", short, long],
-                       capture_output=True, text=True, check=True)
+    r = script("experiments/budget_check.py", short, long, check=True)
     last = r.stdout.split("## Mean over the second half")[0]
     assert "| B | 92.0 ± 2.0 (2) | 2 | 125.0 ± 5.0 (2) | 1 |" in last
     assert "| D | 45.0 ± 1.0 (2) | 4 | 70.0 ± 30.0 (2) | 3 |" in last
@@ -290,6 +279,6 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path):
     # the same budget twice, no runs, or an --out that cannot be written: one line, exit 2
     (tmp_path / "a-file").write_text("")
     for args in ([short, short], [tmp_path / "empty", long], [short, long, "--out", tmp_path / "a-file" / "x.md"]):
-        r = subprocess.run([sys.executable, ROOT / "experiments/budget_check.py", *args], capture_output=True, text=True)
+        r = script("experiments/budget_check.py", *args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
         assert r.stderr.startswith("budget_check: ")
