@@ -101,7 +101,11 @@ def script(capsys, monkeypatch):
                 runpy.run_path(str(file), run_name="__main__")
                 code = 0
             except SystemExit as e:
-                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+                if e.code is None or isinstance(e.code, int):
+                    code = e.code or 0
+                else:  # python prints any other exit value to stderr and exits with 1
+                    print(e.code, file=sys.stderr)
+                    code = 1
             out, err = capsys.readouterr()
         if check:
             assert code == 0, err

@@ -22,7 +22,7 @@ def test_train_same_seed_same_bits_another_seed_other_bits(tiny_h5, tmp_path, ca
 
 
 def test_collect_same_seed_same_buffer():
-    cfg = dict(steps=400, start_steps=300, eval_every=400, eval_episodes=1)  # 100 updates of the agent
+    cfg = dict(steps=400, start_steps=300, eval_every=400, eval_episodes=1)  # 400 agent updates, 100 steps of its policy
     a, b = (collect(CollectConfig(seed=5, **cfg), progress=False) for _ in range(2))
     c = collect(CollectConfig(seed=6, **cfg), progress=False)
     for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
