@@ -76,8 +76,8 @@ def test_other_algos_select_what_their_definitions_say(tiny_h5, tmp_path, capsys
     real_select_pairs = bail.algos.bail.select_pairs
     monkeypatch.setattr(bail.algos.bail, "select_pairs", spy)
     run = tmp_path / algo
-    fraction = [] if algo == "bail-td" else ["--fraction", "0.2501"]  # eq. (5) keeps no fixed fraction
-    out = run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(run), *fraction,
+    options = FIT if algo == "bail-td" else ["--fraction", "0.2501"]  # eq. (5) keeps no fixed fraction
+    out = run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(run), *options,
                   "--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet"], capsys)
     batch = hopper_like_batch()  # what tiny_h5 holds
     m = len(batch)

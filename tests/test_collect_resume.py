@@ -13,8 +13,8 @@ KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", 
 
 
 def cmd(out, *extra):
-    return [sys.executable, "-m", "bail.cli", "collect", "--env", "Hopper-v5", "--steps", "2000", "--seed", "3",
-            "--checkpoint-every", "250", "--out", str(out), "--quiet", *extra]
+    return [sys.executable, "-m", "bail.cli", "collect", "--env", "Hopper-v5", "--steps", "600", "--seed", "3",
+            "--checkpoint-every", "150", "--out", str(out), "--quiet", *extra]
 
 
 def test_kill_and_resume_gives_identical_batch_and_refuses_another_config(tmp_path):
@@ -28,7 +28,7 @@ def test_kill_and_resume_gives_identical_batch_and_refuses_another_config(tmp_pa
     deadline = time.time() + 120
     while not ckpt.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
-    time.sleep(float(np.random.default_rng(1).uniform(0, 2.0)))
+    time.sleep(float(np.random.default_rng(1).uniform(0, 1.0)))
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not out.exists() and ckpt.exists()  # killed mid-way: no half-written batch under the final name

@@ -104,20 +104,13 @@ def test_unknown_agent_is_a_config_error():
 
 # --- collection -----------------------------------------------------------------------------------
 
-TINY = CollectConfig(env_id="Hopper-v5", agent="ddpg", noise=0.5, steps=1500, seed=0,
-                     start_steps=500, eval_every=1000, eval_episodes=2)
+TINY = CollectConfig(env_id="Hopper-v5", agent="ddpg", noise=0.5, steps=800, seed=0,
+                     start_steps=300, eval_every=500, eval_episodes=2)
 
 
 @pytest.fixture(scope="module")
 def tiny_batch():
     return collect(TINY, progress=False)
-
-
-def test_collect_is_deterministic(tiny_batch):
-    again = collect(TINY, progress=False)
-    for key in ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts"):
-        np.testing.assert_array_equal(getattr(again, key), getattr(tiny_batch, key))
-    assert again.attrs == tiny_batch.attrs
 
 
 def test_collect_buffer_order_and_flags(tiny_batch):
@@ -139,12 +132,12 @@ def test_collect_buffer_order_and_flags(tiny_batch):
 
 def test_collect_attrs(tiny_batch, tmp_path):
     a = tiny_batch.attrs
-    for key, value in dict(env_id="Hopper-v5", agent="ddpg", noise=0.5, seed=0, steps=1500,
-                           start_steps=500).items():
+    for key, value in dict(env_id="Hopper-v5", agent="ddpg", noise=0.5, seed=0, steps=800,
+                           start_steps=300).items():
         assert a[key] == value
-    assert a["eval_steps"] == [1000, 1500]
+    assert a["eval_steps"] == [500, 800]
     assert len(a["eval_returns"]) == 2 and all(isinstance(r, float) for r in a["eval_returns"])
-    # The last 10 % of 1500 steps holds only the evaluation at 1500.
+    # The last 10 % of 800 steps holds only the evaluation at 800.
     assert a["final_policy_mean"] == a["eval_returns"][-1] and a["final_policy_std"] == 0.0
     assert isinstance(a["version"], str)
     json.dumps(a)  # the attributes a batch's JSON is written from

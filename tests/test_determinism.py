@@ -25,10 +25,10 @@ def test_collect_same_seed_same_buffer():
     cfg = dict(steps=400, start_steps=300, eval_every=400, eval_episodes=1)  # 400 agent updates, 100 steps of its policy
     a, b = (collect(CollectConfig(seed=5, **cfg), progress=False) for _ in range(2))
     c = collect(CollectConfig(seed=6, **cfg), progress=False)
-    for key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+    for key in ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts"):
         assert np.array_equal(getattr(a, key), getattr(b, key)), key
     assert not np.array_equal(a.observations, c.observations)
-    assert a.attrs["eval_returns"] == b.attrs["eval_returns"]
+    assert a.attrs == b.attrs
 
 
 def test_the_same_tensors_and_metadata_give_the_same_file_bytes(tmp_path):

@@ -7,8 +7,11 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import matplotlib.pyplot as plt
+import numpy as np
 import pytest
 
+import bail.plots
 from bail.report import report
 
 ROOT = Path(__file__).parent.parent
@@ -16,7 +19,11 @@ RESULTS = sorted(p.parent.parent for p in (ROOT / "docs" / "results").glob("*/re
 
 
 @pytest.mark.parametrize("results", RESULTS, ids=[p.name for p in RESULTS])
-def test_committed_report_regenerates_byte_for_byte(results, tmp_path):
+def test_committed_report_regenerates_byte_for_byte(results, tmp_path, monkeypatch):
+    def blank(fig, path):  # the tables are compared; drawing the figures is tested in test_report.py
+        plt.close(fig)
+        plt.imsave(path, np.zeros((1, 1, 3)))
+    monkeypatch.setattr(bail.plots, "_save", blank)
     assert (results / "runs").is_dir(), f"{results}: a report without the run files it was made from"
     report(results, tmp_path / "report")
     for table in ("table1.md", "table1.csv"):

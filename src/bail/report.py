@@ -144,15 +144,22 @@ def improvement_probability(x_by_task: Sequence[np.ndarray], y_by_task: Sequence
     ends above a run of Y, ties counted half (the Mann–Whitney U statistic over n_x·n_y), averaged
     over the tasks; with a percentile interval from rliable's stratified bootstrap, which
     resamples each algorithm's runs within each task, with a fixed generator. Returns (P, low, high)."""
-    def average(xs, ys) -> float:
-        return float(np.mean([np.mean((x[:, None] > y[None, :]) + 0.5 * (x[:, None] == y[None, :]))
-                              for x, y in zip(xs, ys)]))
     xs, ys = [np.asarray(x, np.float64) for x in x_by_task], [np.asarray(y, np.float64) for y in y_by_task]
+    # per task, wins[i, j]: 1 where run i of X ends above run j of Y, ½ on a tie
+    wins = [(x[:, None] > y[None, :]) + 0.5 * (x[:, None] == y[None, :]) for x, y in zip(xs, ys)]
     rng = np.random.default_rng(0)
-    boots = [average([rng.choice(x, len(x)) for x in xs], [rng.choice(y, len(y)) for y in ys])
+    # each resample draws each task's runs of X, then each task's runs of Y (rng.choice's draws)
+    draws = [([rng.integers(0, len(x), len(x)) for x in xs], [rng.integers(0, len(y), len(y)) for y in ys])
              for _ in range(resamples)]
+
+    def resampled(t: int) -> np.ndarray:
+        """Task t's average of wins over each resample's runs: shape (resamples,)."""
+        ix, iy = (np.array([d[side][t] for d in draws]) for side in (0, 1))
+        return wins[t][ix[:, :, None], iy[:, None, :]].mean(axis=(1, 2))
+    per_task = np.array([resampled(t) for t in range(len(wins))])  # (task, resample)
+    boots = [float(np.mean(per_task[:, r])) for r in range(resamples)]
     low, high = np.percentile(boots, [50 * (1 - confidence), 50 * (1 + confidence)])
-    return average(xs, ys), float(low), float(high)
+    return float(np.mean([w.mean() for w in wins])), float(low), float(high)
 
 
 def second_half(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]:
