@@ -19,6 +19,7 @@ os.environ["BAIL_CACHE"] = "off"
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from bail.algos.registry import algorithm  # noqa: E402
 from bail.cli import main  # noqa: E402
 from bail.data import Batch, save_batch  # noqa: E402
 
@@ -65,6 +66,21 @@ def fast_envelope():
     data stay fast (the default budget is 40 000 updates, at least 4 000 before it can stop)."""
     return ["--selection.envelope.hidden", "32", "32", "--selection.envelope.max-updates", "60",
             "--selection.envelope.patience-updates", "40", "--selection.envelope.val-every", "20"]
+
+
+# Small networks and a short envelope fit, for whichever algorithm reads them.
+SMALL = {"selection.envelope.hidden": ["32", "32"], "selection.envelope.max-updates": ["60"],
+         "selection.envelope.patience-updates": ["40"], "selection.envelope.val-every": ["20"],
+         "bc.hidden": ["32", "32"], "bcq.vae-hidden": ["32", "32"], "bcq.actor-hidden": ["32", "32"],
+         "bcq.critic-hidden": ["32", "32"], "td3bc.hidden": ["32", "32"],
+         "iql.hidden": ["32", "32"]}
+
+
+def small(name: str) -> list[str]:
+    """`bail train` options that set SMALL's values for the settings algorithm ``name`` reads."""
+    spec = algorithm(name)
+    return [a for path, values in SMALL.items() if spec.reads_path(path.replace("-", "_"))
+            for a in (f"--{path}", *values)]
 
 
 def run_ok(argv, capsys):

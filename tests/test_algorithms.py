@@ -3,7 +3,7 @@ public entry points: it trains, exports, saves and reloads its policy, `bail eva
 last evaluation, an interrupted run resumes to the same bits, the same seed gives the same bits, a
 bad or foreign setting is one line and exit 2, and `bail train --help` lists its settings with
 their defaults. An algorithm added to the registry is tested here without a line of this file
-changing (the sizes below only keep the networks small where an algorithm has them)."""
+changing (conftest's SMALL only keeps the networks small where an algorithm has them)."""
 
 import argparse
 import json
@@ -11,7 +11,7 @@ import re
 
 import numpy as np
 import pytest
-from conftest import run_ok, run_user_error
+from conftest import run_ok, run_user_error, small
 
 import bail.train
 from bail.algos.registry import RECORD_KEYS, algorithm, names, readers
@@ -19,19 +19,7 @@ from bail.cli import build_parser, main, option_of
 from bail.config import config_fields, format_default
 from bail.nets import load_tensors
 
-# Small networks and a short envelope fit, for whichever algorithm reads them.
-SMALL = {"selection.envelope.hidden": ["32", "32"], "selection.envelope.max-updates": ["60"],
-         "selection.envelope.patience-updates": ["40"], "selection.envelope.val-every": ["20"],
-         "bc.hidden": ["32", "32"], "bcq.vae-hidden": ["32", "32"], "bcq.actor-hidden": ["32", "32"],
-         "bcq.critic-hidden": ["32", "32"], "td3bc.hidden": ["32", "32"],
-         "iql.hidden": ["32", "32"]}
 RUN = ["--updates", "40", "--eval-every", "20", "--episodes", "2", "--quiet"]
-
-
-def small(name):
-    spec = algorithm(name)
-    return [a for path, values in SMALL.items() if spec.reads_path(path.replace("-", "_"))
-            for a in (f"--{path}", *values)]
 
 
 def train_args(name, dataset, out):

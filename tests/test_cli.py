@@ -10,7 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import hopper_like_batch, run_ok, run_user_error
+from conftest import hopper_like_batch, run_ok, run_user_error, small
 from safetensors import safe_open
 
 import bail.algos.bail
@@ -193,8 +193,8 @@ def test_console_script_one_line_error(tmp_path):
                                           ("progressive", "bc_loss,envelope_loss")])
 def test_train_and_evaluate_bcq_and_progressive(tiny_h5, tmp_path, capsys, algo, losses):
     out = tmp_path / algo
-    assert main(["train", "--dataset", str(tiny_h5), "--algo", algo, "--updates", "20", "--eval-every", "10",
-                 "--episodes", "1", "--out", str(out), "--quiet"]) == 0
+    assert main(["train", "--dataset", str(tiny_h5), "--algo", algo, "--updates", "40", "--eval-every", "20",
+                 "--episodes", "2", "--out", str(out), "--quiet", *small(algo)]) == 0
     lines = (out / "metrics.csv").read_text().splitlines()
     assert lines[0] == f"update,return_mean,return_std,normalized_mean,normalized_std,{losses},selected"
     assert len(lines) == 3

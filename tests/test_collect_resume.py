@@ -13,8 +13,8 @@ KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", 
 
 
 def cmd(out, *extra):
-    return [sys.executable, "-m", "bail.cli", "collect", "--env", "Hopper-v5", "--steps", "600", "--seed", "3",
-            "--checkpoint-every", "150", "--out", str(out), "--quiet", *extra]
+    return [sys.executable, "-m", "bail.cli", "collect", "--env", "Hopper-v5", "--steps", "600", "--start-steps", "200",
+            "--seed", "3", "--checkpoint-every", "150", "--out", str(out), "--quiet", *extra]
 
 
 def test_kill_and_resume_gives_identical_batch_and_refuses_another_config(tmp_path):
