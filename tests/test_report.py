@@ -41,6 +41,21 @@ def test_probability_of_improvement_by_hand_and_against_mann_whitney():
     assert improvement_probability(xs, xs)[0] == pytest.approx(0.5)
 
 
+def test_improvement_interval_is_rliables_stratified_bootstrap_resample_by_resample():
+    """rliable's loop written out: each resample redraws every task's runs of X, then of Y, with
+    replacement (rng.choice from one generator seeded 0), and averages the tasks' win rates."""
+    rng = np.random.default_rng(3)
+    xs = [rng.integers(0, 4, size=n).astype(float) for n in (3, 1, 5)]  # small integers: ties
+    ys = [rng.integers(0, 4, size=n).astype(float) for n in (2, 4, 3)]
+    gen, boots = np.random.default_rng(0), []
+    for _ in range(300):
+        rx, ry = [gen.choice(x, len(x)) for x in xs], [gen.choice(y, len(y)) for y in ys]
+        boots.append(np.mean([np.mean([[1.0 if a > b else 0.5 if a == b else 0.0 for b in y] for a in x])
+                              for x, y in zip(rx, ry)]))
+    low, high = np.percentile(boots, [2.5, 97.5])
+    assert improvement_probability(xs, ys, resamples=300)[1:] == pytest.approx((low, high), rel=1e-12, abs=0)
+
+
 def test_report_gives_normalised_scores_and_compares_with_its_baseline(tmp_path):
     exp = tmp_path / "exp"
     finals = {("b1", "base"): [1000.0, 1200.0], ("b1", "new"): [1300.0, 1500.0],
