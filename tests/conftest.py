@@ -60,14 +60,6 @@ def closeness(g: float, v: float) -> float:
     return 1.0 - (v - g) / abs(v)
 
 
-@pytest.fixture
-def fast_envelope():
-    """Command-line options for a small, short envelope fit, so that end-to-end tests on tiny
-    data stay fast (the default budget is 40 000 updates, at least 4 000 before it can stop)."""
-    return ["--selection.envelope.hidden", "32", "32", "--selection.envelope.max-updates", "60",
-            "--selection.envelope.patience-updates", "40", "--selection.envelope.val-every", "20"]
-
-
 # Small networks and a short envelope fit, for whichever algorithm reads them.
 SMALL = {"selection.envelope.hidden": ["32", "32"], "selection.envelope.max-updates": ["60"],
          "selection.envelope.patience-updates": ["40"], "selection.envelope.val-every": ["20"],
@@ -80,6 +72,15 @@ def small(name: str) -> list[str]:
     """`bail train` options that set SMALL's values for the settings algorithm ``name`` reads."""
     spec = algorithm(name)
     return [a for path, values in SMALL.items() if spec.reads_path(path.replace("-", "_"))
+            for a in (f"--{path}", *values)]
+
+
+@pytest.fixture
+def fast_envelope():
+    """Command-line options for a small, short envelope fit (SMALL's envelope settings), so that
+    end-to-end tests on tiny data stay fast (the default budget is 40 000 updates, at least 4 000
+    before it can stop)."""
+    return [a for path, values in SMALL.items() if path.startswith("selection.envelope.")
             for a in (f"--{path}", *values)]
 
 

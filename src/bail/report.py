@@ -148,16 +148,17 @@ def improvement_probability(x_by_task: Sequence[np.ndarray], y_by_task: Sequence
     # per task, wins[i, j]: 1 where run i of X ends above run j of Y, ½ on a tie
     wins = [(x[:, None] > y[None, :]) + 0.5 * (x[:, None] == y[None, :]) for x, y in zip(xs, ys)]
     rng = np.random.default_rng(0)
-    # each resample draws each task's runs of X, then each task's runs of Y (rng.choice's draws)
-    draws = [([rng.integers(0, len(x), len(x)) for x in xs], [rng.integers(0, len(y), len(y)) for y in ys])
-             for _ in range(resamples)]
-
-    def resampled(t: int) -> np.ndarray:
-        """Task t's average of wins over each resample's runs: shape (resamples,)."""
-        ix, iy = (np.array([d[side][t] for d in draws]) for side in (0, 1))
-        return wins[t][ix[:, :, None], iy[:, None, :]].mean(axis=(1, 2))
-    per_task = np.array([resampled(t) for t in range(len(wins))])  # (task, resample)
-    boots = [float(np.mean(per_task[:, r])) for r in range(resamples)]
+    # ix[t][r], iy[t][r]: the runs of task t that resample r draws; each resample draws every
+    # task's runs of X, then every task's runs of Y, in rng.choice's order
+    ix = [np.empty((resamples, len(x)), np.int64) for x in xs]
+    iy = [np.empty((resamples, len(y)), np.int64) for y in ys]
+    for r in range(resamples):
+        for i, x in zip(ix, xs):
+            i[r] = rng.integers(0, len(x), len(x))
+        for i, y in zip(iy, ys):
+            i[r] = rng.integers(0, len(y), len(y))
+    per_task = np.array([w[a[:, :, None], b[:, None, :]].mean(axis=(1, 2)) for w, a, b in zip(wins, ix, iy)])
+    boots = [float(np.mean(per_task[:, r])) for r in range(resamples)]  # each resample's mean over the tasks
     low, high = np.percentile(boots, [50 * (1 - confidence), 50 * (1 + confidence)])
     return float(np.mean([w.mean() for w in wins])), float(low), float(high)
 
