@@ -158,7 +158,7 @@ def improvement_probability(x_by_task: Sequence[np.ndarray], y_by_task: Sequence
         for i, y in zip(iy, ys):
             i[r] = rng.integers(0, len(y), len(y))
     per_task = np.array([w[a[:, :, None], b[:, None, :]].mean(axis=(1, 2)) for w, a, b in zip(wins, ix, iy)])
-    boots = [float(np.mean(per_task[:, r])) for r in range(resamples)]  # each resample's mean over the tasks
+    boots = per_task.mean(axis=0)  # each resample's mean over the tasks
     low, high = np.percentile(boots, [50 * (1 - confidence), 50 * (1 + confidence)])
     return float(np.mean([w.mean() for w in wins])), float(low), float(high)
 
