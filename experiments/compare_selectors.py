@@ -10,9 +10,11 @@ batch, (x − x_ref) / |x_ref|, then the mean of those differences over the batc
 
 A variant is *recommended* over the reference when, on every batch of the sweep (those its
 ``sweep.json`` names, or else those with runs), both have runs, its mean difference is at least
-+10 % and no batch's is below −10 % (the rule of issue 13); a variant without runs on every
-batch is *incomplete*. The verdict is given for each figure; the paper's convention, and the one
-the README names a selector by, is the last evaluation.
++10 % and no batch's is below −10 % (the rule of issue 13). A variant is *incomplete* while it or
+the reference lacks runs on a batch, or lacks a seed its ``sweep.json`` gives it there (the
+variant's own ``seeds``, else the sweep's), so that no verdict rests on part of a cell's seeds.
+The verdict is given for each figure; the paper's convention, and the one the README names a
+selector by, is the last evaluation.
 
 A curve that still rises or falls at the end is not a converged result. The third table gives,
 for every variant and batch, how much the seeds' mean curve still changes over the second half
@@ -64,6 +66,17 @@ def means(runs: list[Run], figure: str) -> dict[tuple[str, str], tuple[float, in
     return {key: (float(np.mean(v)), len(v)) for key, v in values.items()}
 
 
+def missing_seeds(runs: list[Run], seeds: dict[str, set[int]] | None) -> set[tuple[str, str]]:
+    """The (batch, variant) cells with runs that lack a seed ``seeds`` (:func:`sweep_grid`) gives
+    the variant; none where no seeds are required."""
+    if seeds is None:
+        return set()
+    have: dict[tuple[str, str], set[int]] = {}
+    for r in runs:
+        have.setdefault((r.batch, r.algo), set()).add(r.seed)
+    return {(b, v) for (b, v), s in have.items() if not seeds.get(v, seeds[""]) <= s}
+
+
 def trends(runs: list[Run]) -> dict[tuple[str, str], tuple[float, float]]:
     """(batch, variant) → the rise of the seeds' mean curve over the second half of training and
     its standard error, both as fractions of the curve's second-half mean (0 where that is 0)."""
@@ -103,24 +116,34 @@ def pct(x: float | None) -> str:
     return "—" if x is None else f"{100 * x:+.1f} %"
 
 
-def sweep_batches(sweep: Path) -> list[str]:
-    """The batch names the sweep's ``sweep.json`` defines (none without one), read from its batch
-    keys alone, so that a sweep naming an algorithm bail no longer has (beyond's ``bail-critic``)
-    still gives them."""
+def sweep_grid(sweep: Path) -> tuple[list[str], dict[str, set[int]] | None]:
+    """The batch names the sweep's ``sweep.json`` defines, read from its batch keys alone, so that
+    a sweep naming an algorithm bail no longer has (beyond's ``bail-critic``) still gives them; and
+    the seeds each variant is to have on every batch, by variant name, with ``""`` for the sweep's
+    own seeds (a variant it does not name, such as a d3rlpy run's, is held to those). Without a
+    ``sweep.json``: no batches and no seeds required (None)."""
     path = sweep / "sweep.json"
     if not path.is_file():
-        return []
+        return [], None
     try:
         spec = json.loads(path.read_text())
         batches = {k: spec[k] for k in ("name", "seeds", "batches") if k in spec} if isinstance(spec, dict) else spec
-        return list(sweep_from_spec(batches, sweep).batch_sources)
+        names = list(sweep_from_spec(batches, sweep).batch_sources)
     except ValueError as e:  # JSONDecodeError
         fail(f"{path}: not readable ({e})")
+    seeds = {"": set(spec.get("seeds", [0]))}
+    for name, v in (spec.get("variants") or {}).items():
+        if isinstance(v, dict) and isinstance(v.get("seeds"), list):
+            seeds[name] = set(v["seeds"])
+    return names, seeds
 
 
-def table(runs: list[Run], batches: list[str], figure: str, reference: str) -> str:
-    """The markdown table of one figure: a row per variant, a column per batch."""
-    m, trend = means(runs, figure), trends(runs)
+def table(runs: list[Run], batches: list[str], figure: str, reference: str,
+          seeds: dict[str, set[int]] | None = None) -> str:
+    """The markdown table of one figure: a row per variant, a column per batch. A cell short of
+    the seeds ``seeds`` requires (:func:`missing_seeds`) is shown with its number of runs, and keeps
+    its variant (every variant, where it is the reference's) from a verdict."""
+    m, trend, short = means(runs, figure), trends(runs), missing_seeds(runs, seeds)
     variants = [reference] + sorted({v for _, v in m} - {reference})
     rows = ["| variant | " + " | ".join(batches) + " | mean | worst | verdict |",
             "|---" * (len(batches) + 4) + "|"]
@@ -134,7 +157,7 @@ def table(runs: list[Run], batches: list[str], figure: str, reference: str) -> s
             x, n = m[b, v]
             ref = m.get((b, reference))
             d = None if ref is None or ref[0] == 0 else (x - ref[0]) / abs(ref[0])
-            relative.append(d)
+            relative.append(None if {(b, v), (b, reference)} & short else d)
             cells.append(f"{x:.1f} ({n})" + ("" if v == reference else f" {pct(d)}"))
         mean, worst, say = verdict(relative) if v != reference else (None, None, "reference")
         changing = unsettled(trend, batches, v, reference) if say != "incomplete" else []
@@ -167,16 +190,18 @@ def main() -> None:
         if args.out is not None:
             check_writable(args.out)
         runs = read_runs(sweep)
-        batches = sorted(set(sweep_batches(sweep)) | {r.batch for r in runs})
+        named, seeds = sweep_grid(sweep)
+        batches = sorted(set(named) | {r.batch for r in runs})
     except BailError as e:
         fail(str(e))
     if not runs:
         fail(f"{args.sweep}: no finished runs under runs/<batch>/<variant>/s<seed>")
     if args.reference not in {r.algo for r in runs}:
         fail(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
+    last, late = (table(runs, batches, figure, args.reference, seeds) for figure in ("last", "late"))
     text = (f"# Against {args.reference}: mean over seeds (runs), and the difference from {args.reference}\n\n"
-            "## Return at the last evaluation\n\n" + table(runs, batches, "last", args.reference) + "\n\n"
-            "## Mean over the second half of training\n\n" + table(runs, batches, "late", args.reference) + "\n\n"
+            "## Return at the last evaluation\n\n" + last + "\n\n"
+            "## Mean over the second half of training\n\n" + late + "\n\n"
             "## Rise over the second half, as a fraction of its mean (± standard error)\n\n"
             + trend_table(runs, batches, args.reference) + "\n")
     print(text, end="")

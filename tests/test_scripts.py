@@ -138,6 +138,31 @@ def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path, script
     assert "| ens-min | 150.0 (1) +50.0 % | 150.0 (1) +50.0 % | — | — | — | incomplete |" in r.stdout
 
 
+def test_compare_selectors_gives_no_verdict_on_part_of_the_seeds(tmp_path, script):
+    # sweep.json: seeds 0 and 1, but variant "one" has its own seeds, [0]
+    spec = {"name": "t", "seeds": [0, 1], "variants": {"one": {"algo": "bc", "seeds": [0]}},
+            "batches": [{"env": "Hopper-v5", "dataset": "shipped", "name": n} for n in "AB"]}
+    for sweep, ref_seeds_on_b in ((tmp_path / "full", (0, 1)), (tmp_path / "ref-short", (0,))):
+        sweep.mkdir()
+        (sweep / "sweep.json").write_text(json.dumps(spec))
+        for batch in "AB":
+            for seed in (0, 1) if batch == "A" else ref_seeds_on_b:
+                lay_run(sweep, batch, "bail-paper", seed, [100.0] * 2)
+            for seed in (0, 1):
+                lay_run(sweep, batch, "both", seed, [120.0] * 2)  # +20 % on both
+            for seed in (0, 1) if batch == "A" else (0,):
+                lay_run(sweep, batch, "short", seed, [120.0] * 2)  # seed 1 missing on B
+            lay_run(sweep, batch, "one", 0, [130.0] * 2)  # every seed it is to have
+    r = script("experiments/compare_selectors.py", tmp_path / "full", check=True)
+    assert "| both | 120.0 (2) +20.0 % | 120.0 (2) +20.0 % | +20.0 % | +20.0 % | recommended |" in r.stdout
+    assert "| short | 120.0 (2) +20.0 % | 120.0 (1) +20.0 % | — | — | incomplete |" in r.stdout
+    assert "| one | 130.0 (1) +30.0 % | 130.0 (1) +30.0 % | +30.0 % | +30.0 % | recommended |" in r.stdout
+    # the reference short of a seed on B: no variant gets a verdict
+    r = script("experiments/compare_selectors.py", tmp_path / "ref-short", check=True)
+    assert "| both | 120.0 (2) +20.0 % | 120.0 (2) +20.0 % | — | — | incomplete |" in r.stdout
+    assert "| one | 130.0 (1) +30.0 % | 130.0 (1) +30.0 % | — | — | incomplete |" in r.stdout
+
+
 def test_fidelity_compares_by_hand(tmp_path, script):
     # td3bc, batch A: bail 100, 120 (mean 110, std 14.1) against d3rlpy 80, 100 (90, 14.1): +22.2 %,
     # but 20 apart is more than a seed std of 14.1: they do not agree. iql: bail 105 against d3rlpy
