@@ -218,7 +218,8 @@ def run(batch: str, dataset_path: Path, env_id: str, algo: str, seed: int, args,
         save_checkpoint(checkpoint, model, protocol, rows, spent + time.perf_counter() - start)
     config = {"algo": f"d3rlpy-{algo}", "seed": seed, "updates": args.updates, "eval_every": args.eval_every,
               "eval_episodes": args.episodes, "evaluation_seed": evaluation_seed(seed), "dataset": str(dataset_path),
-              "resolved_env_id": env_id, "d3rlpy": d3rlpy.__version__, "settings": "d3rlpy reproductions/offline",
+              "resolved_env_id": env_id, "d3rlpy": d3rlpy.__version__, "gymnasium": gym.__version__,
+              "settings": "d3rlpy reproductions/offline",
               "seconds": spent + time.perf_counter() - start}
     (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     tmp = out / "metrics.csv.tmp"
