@@ -132,7 +132,8 @@ def sweep_grid(sweep: Path) -> tuple[list[str], dict[str, set[int]] | None]:
     except ValueError as e:  # JSONDecodeError
         fail(f"{path}: not readable ({e})")
     seeds = {"": set(spec.get("seeds", [0]))}
-    for name, v in (spec.get("variants") or {}).items():
+    variants = spec.get("variants")
+    for name, v in (variants.items() if isinstance(variants, dict) else ()):
         if isinstance(v, dict) and isinstance(v.get("seeds"), list):
             seeds[name] = set(v["seeds"])
     return names, seeds
