@@ -163,6 +163,30 @@ def test_compare_selectors_gives_no_verdict_on_part_of_the_seeds(tmp_path, scrip
     assert "| one | 130.0 (1) +30.0 % | 130.0 (1) +30.0 % | — | — | incomplete |" in r.stdout
 
 
+def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
+    # the protocol played here from the docstring's words: a reset with seed 123, uniform actions of
+    # NumPy's generator 0, an unseeded reset after each episode's end
+    import gymnasium as gym
+    env, rng = gym.make("Hopper-v5"), np.random.default_rng(0)
+    env.reset(seed=123)
+    total, episodes = 0.0, 1
+    for t in range(60):
+        _, reward, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        total += float(reward)
+        if (terminated or truncated) and t < 59:
+            env.reset()
+            episodes += 1
+    assert episodes >= 2  # random actions topple Hopper: the resets are exercised
+    first = script("experiments/env_fingerprint.py", "Hopper-v5", "--steps", "60", check=True).stdout
+    lines = first.splitlines()
+    assert lines[0].startswith("gymnasium ") and ", mujoco " in lines[0]
+    assert lines[1].startswith(f"Hopper-v5: 60 steps in {episodes} episodes, return {total.hex()}, sum |obs| 0x")
+    assert script("experiments/env_fingerprint.py", "Hopper-v5", "--steps", "60", check=True).stdout == first
+    r = script("experiments/env_fingerprint.py", "Hopper-v5", "Nope-v0")  # checked before any is played
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.startswith("env_fingerprint: Nope-v0: ")
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 def test_fidelity_compares_by_hand(tmp_path, script):
     # td3bc, batch A: bail 100, 120 (mean 110, std 14.1) against d3rlpy 80, 100 (90, 14.1): +22.2 %,
     # but 20 apart is more than a seed std of 14.1: they do not agree. iql: bail 105 against d3rlpy
