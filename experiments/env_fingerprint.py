@@ -62,5 +62,6 @@ def main() -> None:
         episodes, total, size = fingerprint(env_id, args.steps)
         print(f"{env_id}: {args.steps} steps in {episodes} episodes, return {total.hex()}, sum |obs| {size.hex()}")
 
+
 if __name__ == "__main__":
     main()
