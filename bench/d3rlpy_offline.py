@@ -50,8 +50,16 @@ torch.set_num_threads(1)  # one core per run, as bail's sweep workers
 
 def fail(message: str) -> NoReturn:
     """One line on stderr and exit status 2, as the bail command does for bad input."""
-    print(f"d3rlpy_offline: {message}", file=sys.stderr)
+    print(f"d3rlpy_offline: error: {message}", file=sys.stderr)
     raise SystemExit(2)
+
+
+class Parser(argparse.ArgumentParser):
+    """``bail.cli.Parser``'s one-line refusal of a bad argument, here because bail is not installed
+    in d3rlpy's virtual environment."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(message)
 
 
 def load(path: Path) -> d3rlpy.dataset.MDPDataset:
@@ -250,7 +258,7 @@ def protocol(args: argparse.Namespace) -> None:
 
 def main() -> None:
     """Run every missing (batch, algorithm, seed) of the sweep directory."""
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = Parser(description=__doc__.split("\n")[0])
     ap.add_argument("--sweep", type=Path, required=True)
     ap.add_argument("--algos", nargs="+", choices=["td3bc", "iql"], default=["td3bc", "iql"])
     ap.add_argument("--seeds", nargs="+", type=int, help="default: the sweep's seeds (bail sweep's default: [0])")

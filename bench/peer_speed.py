@@ -14,12 +14,12 @@ Prints a line per algorithm; without ``--d3rlpy-python`` only bail's figures.
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
+
+from bail.cli import Parser
 
 HERE = Path(__file__).resolve().parent
 
@@ -57,7 +57,7 @@ def d3rlpy_update_seconds(python: str, name: str, dataset: str, updates: int) ->
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="peer_speed", description=__doc__.splitlines()[0])
     p.add_argument("--d3rlpy-python", help="interpreter with d3rlpy installed (default: bail's figures only)")
     p.add_argument("--dataset", help="batch file (default: the shipped batch)")
     p.add_argument("--algos", nargs="+", default=["td3bc", "iql"], choices=["td3bc", "iql"])
@@ -72,8 +72,7 @@ def main() -> None:
     try:
         prepared = prepare_batch(dataset, None)
     except BailError as e:
-        print(f"peer_speed: {e}", file=sys.stderr)  # one line and exit 2, before any timing
-        raise SystemExit(2) from None
+        p.error(str(e))  # before any timing
     print(f"{Path(dataset).name}, {cores()} core(s), {args.updates} updates a stretch")
     for name in args.algos:
         ours = bail_update_seconds(name, prepared, args.updates, args.repeat)

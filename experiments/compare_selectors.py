@@ -30,14 +30,12 @@ more updates.
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
-from typing import NoReturn
 
 import numpy as np
 
+from bail.cli import Parser
 from bail.errors import BailError
 from bail.files import check_writable, write_text
 from bail.report import Run, read_runs, second_half, second_half_trend
@@ -45,12 +43,6 @@ from bail.sweep.grid import sweep_from_spec
 
 GAIN, LOSS = 0.10, -0.10  # at least +10 % on average, no batch below −10 %
 SETTLED = 0.10  # ours: a curve has flattened when its second half rises or falls by less than 10 %
-
-
-def fail(message: str) -> NoReturn:
-    """One line on stderr and exit status 2, as the bail command does for bad input."""
-    print(f"compare_selectors: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 def figure_of(run: Run, figure: str) -> float:
@@ -130,7 +122,7 @@ def sweep_grid(sweep: Path) -> tuple[list[str], dict[str, set[int]] | None]:
         batches = {k: spec[k] for k in ("name", "seeds", "batches") if k in spec} if isinstance(spec, dict) else spec
         names = list(sweep_from_spec(batches, sweep).batch_sources)
     except ValueError as e:  # JSONDecodeError
-        fail(f"{path}: not readable ({e})")
+        raise BailError(f"{path}: not readable ({e})") from None
     seeds = {"": set(spec.get("seeds", [0]))}
     variants = spec.get("variants")
     for name, v in (variants.items() if isinstance(variants, dict) else ()):
@@ -181,7 +173,7 @@ def trend_table(runs: list[Run], batches: list[str], reference: str) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = Parser(prog="compare_selectors", description=__doc__.split("\n")[0])
     ap.add_argument("sweep", type=Path)
     ap.add_argument("--reference", default="bail-paper", help="the variant the others are measured against")
     ap.add_argument("--out", type=Path, help="also write the tables to this markdown file")
@@ -194,11 +186,11 @@ def main() -> None:
         named, seeds = sweep_grid(sweep)
         batches = sorted(set(named) | {r.batch for r in runs})
     except BailError as e:
-        fail(str(e))
+        ap.error(str(e))
     if not runs:
-        fail(f"{args.sweep}: no finished runs under runs/<batch>/<variant>/s<seed>")
+        ap.error(f"{args.sweep}: no finished runs under runs/<batch>/<variant>/s<seed>")
     if args.reference not in {r.algo for r in runs}:
-        fail(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
+        ap.error(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
     last, late = (table(runs, batches, figure, args.reference, seeds) for figure in ("last", "late"))
     text = (f"# Against {args.reference}: mean over seeds (runs), and the difference from {args.reference}\n\n"
             "## Return at the last evaluation\n\n" + last + "\n\n"

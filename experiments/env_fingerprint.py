@@ -15,7 +15,7 @@ episodes. It needs only gymnasium and NumPy, so it runs in d3rlpy's virtual envi
 from __future__ import annotations
 
 import argparse
-import sys
+from typing import NoReturn
 
 import gymnasium as gym
 import mujoco
@@ -43,20 +43,26 @@ def fingerprint(env_id: str, steps: int) -> tuple[int, float, float]:
     return episodes, total, size
 
 
+class Parser(argparse.ArgumentParser):
+    """``bail.cli.Parser``'s one-line refusal of a bad argument, here because this script runs where
+    bail is not installed."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"env_fingerprint: error: {message}\n")
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = Parser(description=__doc__.split("\n")[0])
     ap.add_argument("envs", nargs="*", default=list(TASKS))
     ap.add_argument("--steps", type=int, default=300)
     args = ap.parse_args()
     if args.steps < 1:
-        print("env_fingerprint: --steps must be at least 1", file=sys.stderr)
-        raise SystemExit(2)
+        ap.error("--steps must be at least 1")
     for env_id in args.envs:  # every name checked before any task is played
         try:
             gym.spec(env_id)
         except gym.error.Error as e:
-            print(f"env_fingerprint: {env_id}: {e}", file=sys.stderr)
-            raise SystemExit(2) from None
+            ap.error(f"{env_id}: {e}")
     print(f"gymnasium {gym.__version__}, mujoco {mujoco.__version__}")
     for env_id in args.envs:
         episodes, total, size = fingerprint(env_id, args.steps)

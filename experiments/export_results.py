@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import csv
 import shutil
-import sys
 from pathlib import Path
 
+from bail.cli import Parser
+from bail.errors import BailError
+from bail.files import check_writable
 from bail.report import report
 
 SMALL = ("config.json", "metrics.csv", "timings.csv", "envelope.json")
@@ -60,8 +62,22 @@ def wall_times(dest: Path) -> Path:
     return path
 
 
+def main() -> None:
+    ap = Parser(prog="export_results", description=__doc__.split("\n")[0])
+    ap.add_argument("sweep", type=Path, help="the sweep directory (bail sweep --out)")
+    ap.add_argument("dest", type=Path, help="the results directory to copy into")
+    args = ap.parse_args()
+    source = args.sweep.expanduser()
+    if not (source / "runs").is_dir():
+        ap.error(f"{args.sweep}: no runs/ folder (not a sweep directory)")
+    try:
+        check_writable(args.dest, directory=True)
+        n = export(source, args.dest)
+        written = [*report(args.dest), wall_times(args.dest)] if n else []
+    except BailError as e:
+        ap.error(str(e))
+    print(f"copied {n} finished cells to {args.dest}; report: {len(written)} files")
+
+
 if __name__ == "__main__":
-    source, target = Path(sys.argv[1]).expanduser(), Path(sys.argv[2])
-    n = export(source, target)
-    written = [*report(target), wall_times(target)] if n else []
-    print(f"copied {n} finished cells to {target}; report: {len(written)} files")
+    main()

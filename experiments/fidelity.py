@@ -18,14 +18,12 @@ seeds with a ±1 std band.
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
-from typing import NoReturn
 
 import numpy as np
 from compare_selectors import figure_of
 
+from bail.cli import Parser
 from bail.errors import BailError
 from bail.files import check_writable, write_text
 from bail.plots import plot_curves
@@ -33,12 +31,6 @@ from bail.report import Run, read_runs
 
 PAIRS = (("td3bc", "d3rlpy-td3bc"), ("iql", "d3rlpy-iql"))
 WITHIN = 0.10
-
-
-def fail(message: str) -> NoReturn:
-    """One line on stderr and exit status 2, as the bail command does for bad input."""
-    print(f"fidelity: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 def spread(values: list[float]) -> tuple[float, float | None]:
@@ -100,22 +92,22 @@ def draw(compared: dict[str, dict[str, list[Run]]], path: Path) -> None:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="fidelity", description=__doc__.splitlines()[0])
     p.add_argument("sweep", type=Path)
     p.add_argument("--out", type=Path, help="write the table here (markdown) as well as printing it")
     p.add_argument("--figure", type=Path, help="draw the learning curves here (PNG)")
     args = p.parse_args()
     if not (args.sweep / "runs").is_dir():
-        fail(f"{args.sweep}: no runs/ folder (not a sweep directory)")
+        p.error(f"{args.sweep}: no runs/ folder (not a sweep directory)")
     try:
         for path in (args.out, args.figure):
             if path is not None:
                 check_writable(path)
         text, compared = table(read_runs(args.sweep))
     except BailError as e:
-        fail(str(e))
+        p.error(str(e))
     if not compared:
-        fail(f"{args.sweep}: no batch has finished runs of both bail's and d3rlpy's td3bc or iql")
+        p.error(f"{args.sweep}: no batch has finished runs of both bail's and d3rlpy's td3bc or iql")
     print(text, end="")
     if args.out:
         write_text(args.out, text)

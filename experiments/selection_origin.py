@@ -20,16 +20,14 @@ two cores, 133.5 pinned, the run's value).
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import NoReturn
 
 import numpy as np
 
 from bail.algos.bail import SelectionConfig, batch_returns, select_pairs
+from bail.cli import Parser
 from bail.data import load_batch
 from bail.errors import BailError
 
@@ -47,15 +45,9 @@ def quarter_shares(mask: np.ndarray) -> list[float]:
     return [q.sum() / mask.sum() for q in quarters]
 
 
-def fail(message: str) -> NoReturn:
-    """One line on stderr and exit status 2, as the bail command does for bad input."""
-    print(f"selection_origin: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
 def main() -> None:
     """Print (and with --out write) one markdown table over the given batches."""
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = Parser(prog="selection_origin", description=__doc__.split("\n")[0])
     ap.add_argument("batches", nargs="+", type=Path)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--rules", nargs="+", choices=list(RULES), default=list(RULES))
@@ -64,14 +56,14 @@ def main() -> None:
     args = ap.parse_args()
     missing = [str(p) for p in args.batches if not p.is_file()]
     if missing:
-        fail(f"no such batch file: {', '.join(missing)}")
+        ap.error(f"no such batch file: {', '.join(missing)}")
     lines = ["| batch | rule | seed | C (refit / run) | selected | Q1 | Q2 | Q3 | Q4 (last) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for path in args.batches:
         try:
             batch = load_batch(path)
         except BailError as e:
-            fail(str(e))
+            ap.error(str(e))
         name = path.stem
         G = batch_returns(batch, DEFAULT)
         mean_G = [f"G {q.mean():.1f}" for q in np.array_split(G, 4)]

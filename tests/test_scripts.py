@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bail.data import Batch, save_batch
 
@@ -124,6 +125,17 @@ def test_export_copies_finished_bail_cells_and_d3rlpy_runs(tmp_path):
     assert not list(dest.glob("runs/**/policy.safetensors"))  # never the policies
 
 
+def test_export_refuses_in_one_line(tmp_path, script):
+    (tmp_path / "a-file").write_text("")
+    lay_run(tmp_path / "sweep", "A", "bail", 0, [1.0, 2.0])
+    # not a sweep directory; a destination that is a file
+    for args in ([tmp_path / "empty", tmp_path / "out"], [tmp_path / "sweep", tmp_path / "a-file"]):
+        r = script("experiments/export_results.py", *args)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert r.stderr.startswith("export_results: error: ")
+    assert not (tmp_path / "out").exists()
+
+
 def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path, script):
     # runs on A and B only, but sweep.json defines a third batch C: no verdict yet
     # its algos name one bail no longer has (beyond's sweep.json names bail-critic): batches still read
@@ -183,9 +195,39 @@ def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
     assert lines[1].startswith(f"Hopper-v5: 60 steps in {episodes} episodes, return {total.hex()}, sum |obs| 0x")
     assert script("experiments/env_fingerprint.py", "Hopper-v5", "--steps", "60", check=True).stdout == first
     r = script("experiments/env_fingerprint.py", "Hopper-v5", "Nope-v0")  # checked before any is played
-    assert r.returncode == 2 and r.stdout == "" and r.stderr.startswith("env_fingerprint: Nope-v0: ")
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.startswith("env_fingerprint: error: Nope-v0: ")
     assert len(r.stderr.strip().splitlines()) == 1
 
+
+
+@pytest.mark.parametrize("path", ["experiments/budget_check.py", "experiments/compare_selectors.py",
+                                  "experiments/env_fingerprint.py", "experiments/export_results.py",
+                                  "experiments/fidelity.py",
+                                  "experiments/selection_origin.py", "bench/peer_speed.py"])
+def test_scripts_refuse_a_bad_argument_in_one_line(path, script):
+    # argparse's own refusal prints the usage line, then the error: two lines
+    for args in (["--no-such-option"], ["--no-such-option", "x", "y"]):
+        r = script(path, *args)
+        assert r.returncode == 2 and r.stdout == "" and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert r.stderr.startswith(f"{Path(path).stem}: error: ")
+
+
+def test_d3rlpy_offline_refuses_a_bad_argument_in_one_line(capsys):
+    """Its parser, read from its source (d3rlpy is not here), given an option it does not have."""
+    import argparse
+    import ast
+    from typing import NoReturn
+
+    tree = ast.parse((ROOT / "bench" / "d3rlpy_offline.py").read_text())
+    nodes = [n for n in tree.body if getattr(n, "name", None) in ("fail", "Parser")]
+    scope: dict = {"argparse": argparse, "sys": sys, "NoReturn": NoReturn}
+    exec(compile(ast.Module(nodes, []), "d3rlpy_offline.py", "exec"), scope)
+    ap = scope["Parser"]()
+    ap.add_argument("--sweep", required=True)
+    with pytest.raises(SystemExit) as e:
+        ap.parse_args(["--sweep", "s", "--no-such-option"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err == "d3rlpy_offline: error: unrecognized arguments: --no-such-option\n"
 
 def test_fidelity_compares_by_hand(tmp_path, script):
     # td3bc, batch A: bail 100, 120 (mean 110, std 14.1) against d3rlpy 80, 100 (90, 14.1): +22.2 %,

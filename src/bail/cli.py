@@ -19,19 +19,25 @@ import time  # noqa: E402
 import warnings  # noqa: E402
 from collections.abc import Mapping  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import Any, NoReturn  # noqa: E402
 
 from bail.errors import BailError, CheckpointError, ConfigError  # noqa: E402
 from bail.files import check_writable  # noqa: E402
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
+    """argparse's parser as bail and its scripts use it: a bad argument, or any refusal passed to
+    ``error``, prints one line ``PROG: error: ...`` and exits with status 2 (argparse's own parser
+    prints its usage line first), and every option's help shows its default."""
+
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("formatter_class", _DefaultsFormatter)
         super().__init__(*args, **kwargs)
 
-    def error(self, message: str):  # one line and exit 2, like every other user error
-        self.exit(2, f"bail: error: {message}\n")
+    def error(self, message: str) -> NoReturn:
+        """Exits with status 2 after one line, ``PROG: error: message`` (a subcommand's ``bail train``
+        writes ``bail``)."""
+        self.exit(2, f"{self.prog.split()[0]}: error: {message}\n")
 
 
 class _DefaultsFormatter(argparse.HelpFormatter):
@@ -540,9 +546,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     ``bail --help`` and a command's parsing import only what they use (JAX only where needed)."""
     from bail import __version__
 
-    p = _Parser(prog="bail", description="Best-Action Imitation Learning for batch deep RL.")
+    p = Parser(prog="bail", description="Best-Action Imitation Learning for batch deep RL.")
     p.add_argument("--version", action="version", version=f"bail {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     made = {name: sub.add_parser(name, help=line, description=text) for name, (line, text) in COMMANDS.items()}
     for name, parser in made.items():
         if command in (None, name):
