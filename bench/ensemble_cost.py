@@ -9,16 +9,16 @@ otherwise idle machine.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
+from bail.cli import Parser
 from bail.envelope import fit_envelope
 
 
 def main():
-    p = argparse.ArgumentParser()
+    p = Parser(prog="ensemble_cost")
     p.add_argument("--m", type=int, default=200_000)
     p.add_argument("--updates", type=int, default=4_000)
     p.add_argument("--sizes", type=int, nargs="+", default=[1, 5])

@@ -10,12 +10,12 @@ at or below V), where it stopped and its wall time (only meaningful on an otherw
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
 import numpy as np
 
+from bail.cli import Parser
 from bail.envelope import envelope_stats, fit_envelope
 
 SCHEDULES = {"epochs (authors': 50, patience 4)": dict(max_epochs=50, patience=4),
@@ -40,7 +40,7 @@ def report(name, obs, G):
 
 
 def main():
-    p = argparse.ArgumentParser()
+    p = Parser(prog="envelope_budget")
     p.add_argument("--shipped", action="store_true")
     p.add_argument("--m", type=int, default=20_000, help="points of the toy batch (default 20 000)")
     p.add_argument("--budget", type=int, help="the update-counted fit's max_updates (default: bail's)")

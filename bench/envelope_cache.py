@@ -12,7 +12,6 @@ would have reused. The live part times a fit and its reuse (on an otherwise idle
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import tempfile
@@ -21,6 +20,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+from bail.cli import Parser
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +73,7 @@ def live(smoke: bool) -> None:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="envelope_cache", description=__doc__.splitlines()[0])
     p.add_argument("--smoke", action="store_true", help="a small random batch for the live part")
     args = p.parse_args()
     grid(ROOT / "docs" / "results" / "paper_cpu")

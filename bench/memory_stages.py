@@ -18,6 +18,8 @@ import threading
 import time
 from pathlib import Path
 
+from bail.cli import Parser
+
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -48,7 +50,7 @@ class StagePeaks:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog="memory_stages", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--m", type=int, default=4_000_000)
     p.add_argument("--updates", type=int, default=1000)
     p.add_argument("--fit-updates", type=int, default=40_000, help="the envelope fit's budget (default: bail's)")

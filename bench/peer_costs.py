@@ -16,18 +16,19 @@ it pinned to one core on an otherwise idle machine: the sweep's local workers ar
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
+from bail.cli import Parser
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="peer_costs", description=__doc__.splitlines()[0])
     p.add_argument("--sweep", default=str(ROOT / "experiments" / "peers.toml"))
     p.add_argument("--dataset", help="batch file (default: the shipped batch)")
     p.add_argument("--short", type=int, default=2000)

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bail.cli import Parser
+
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -214,7 +216,7 @@ def in_subprocess(expr: str) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog="run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--skip-torch", action="store_true")
     p.add_argument("--torch-python", default=sys.executable)
     p.add_argument("--d3rlpy-python", help="interpreter with d3rlpy installed, for its BC figure")

@@ -15,12 +15,12 @@ shipped batch) and prints:
 
 from __future__ import annotations
 
-import argparse
 import math
 
 import numpy as np
 
 from bail.algos.bail import SelectionConfig, batch_returns
+from bail.cli import Parser
 from bail.envelope import clip_value, clip_window, fit_envelope
 from bail.selection import select
 from bail.train import prepare_batch
@@ -45,7 +45,7 @@ def top_k(score: np.ndarray, fraction: float) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = Parser(prog="selection_rules", description=__doc__.splitlines()[0])
     parser.add_argument("dataset", nargs="?")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()

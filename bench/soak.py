@@ -17,7 +17,6 @@ tensors, collect runs equal batch arrays and evaluations. Prints one line per tr
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bail.cli import Parser
 from bail.data import Batch, load_batch, save_batch
 from bail.data.batch import KEYS
 from bail.nets import load_tensors
@@ -155,7 +155,7 @@ def soak_collect(root: Path, n: int, rng: np.random.Generator) -> int:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="soak", description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=20, help="kills of each command (default 20)")
     p.add_argument("--seed", type=int, default=0, help="seed of the kill delays")
     p.add_argument("--keep", type=Path, help="directory to work in and keep (default: a temporary one)")

@@ -60,12 +60,11 @@ def show(title: str, wall: float, ops: collections.Counter, per: int) -> dict:
 
 
 def main() -> None:
-    import argparse
-
     import jax
 
+    from bail.cli import Parser
     from bail.envelope import fit_envelope
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="xla_profile", description=__doc__.splitlines()[0])
     p.add_argument("--smoke", action="store_true", help="tiny sizes, nothing written (tests/test_bench.py)")
     args = p.parse_args()
     n, m = (20, 3000) if args.smoke else (2000, 1_000_000)

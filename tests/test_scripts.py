@@ -203,7 +203,10 @@ def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
 @pytest.mark.parametrize("path", ["experiments/budget_check.py", "experiments/compare_selectors.py",
                                   "experiments/env_fingerprint.py", "experiments/export_results.py",
                                   "experiments/fidelity.py",
-                                  "experiments/selection_origin.py", "bench/peer_speed.py"])
+                                  "experiments/selection_origin.py", *(f"bench/{name}.py" for name in (
+                                      "ensemble_cost", "envelope_budget", "envelope_cache", "memory_stages",
+                                      "peer_costs", "peer_speed", "run", "selection_rules", "soak",
+                                      "xla_profile"))])
 def test_scripts_refuse_a_bad_argument_in_one_line(path, script):
     # argparse's own refusal prints the usage line, then the error: two lines
     for args in (["--no-such-option"], ["--no-such-option", "x", "y"]):
