@@ -208,6 +208,7 @@ def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
                                       "peer_costs", "peer_speed", "run", "selection_rules", "soak",
                                       "xla_profile"))])
 def test_scripts_refuse_a_bad_argument_in_one_line(path, script):
+    assert script(path, "--help", check=True).stdout.startswith("usage: ")  # every help string formats
     # argparse's own refusal prints the usage line, then the error: two lines
     for args in (["--no-such-option"], ["--no-such-option", "x", "y"]):
         r = script(path, *args)
