@@ -200,13 +200,14 @@ def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
 
 
 
-@pytest.mark.parametrize("path", ["experiments/budget_check.py", "experiments/compare_selectors.py",
-                                  "experiments/env_fingerprint.py", "experiments/export_results.py",
-                                  "experiments/fidelity.py",
-                                  "experiments/selection_origin.py", *(f"bench/{name}.py" for name in (
-                                      "ensemble_cost", "envelope_budget", "envelope_cache", "memory_stages",
-                                      "peer_costs", "peer_speed", "run", "selection_rules", "soak",
-                                      "xla_profile"))])
+SCRIPTS = [*(f"experiments/{name}.py" for name in ("budget_check", "compare_selectors", "env_fingerprint",
+                                                    "export_results", "fidelity", "selection_origin")),
+           *(f"bench/{name}.py" for name in ("ensemble_cost", "envelope_budget", "envelope_cache", "memory_stages",
+                                             "peer_costs", "peer_speed", "run", "selection_rules", "soak",
+                                             "xla_profile"))]
+
+
+@pytest.mark.parametrize("path", SCRIPTS)
 def test_scripts_refuse_a_bad_argument_in_one_line(path, script):
     assert script(path, "--help", check=True).stdout.startswith("usage: ")  # every help string formats
     # argparse's own refusal prints the usage line, then the error: two lines
