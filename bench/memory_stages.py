@@ -18,13 +18,13 @@ import threading
 import time
 from pathlib import Path
 
-from bail.cli import Parser
-
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 from run import KEYS, in_subprocess, memory_status, peak_rss  # noqa: E402
+
+from bail.cli import Parser  # noqa: E402
 
 
 def rss_mib() -> float:

@@ -21,14 +21,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from bail.cli import Parser
-
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
 from flops import bc_update_flops, ddpg_update_flops, envelope_epoch_flops  # noqa: E402
+
+from bail.cli import Parser  # noqa: E402
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 

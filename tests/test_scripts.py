@@ -199,7 +199,6 @@ def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-
 SCRIPTS = [*(f"experiments/{name}.py" for name in ("budget_check", "compare_selectors", "env_fingerprint",
                                                     "export_results", "fidelity", "selection_origin")),
            *(f"bench/{name}.py" for name in ("ensemble_cost", "envelope_budget", "envelope_cache", "memory_stages",
