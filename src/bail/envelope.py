@@ -240,14 +240,15 @@ def clip_value(values: np.ndarray, returns: np.ndarray, window: int) -> float:
     """Clipping value C of appendix B.3 on plain arrays.
 
     Appendix B.3, with the points in ascending order of V: "the upper envelope value begins to
-    deviate from the Monte Carlo return at state s_i if V(s_j) > G_j for i ≤ j < i + W", and
-    C = V(s') for the starting point s' of this deviation. The deviation is the region on the
-    right of Figure 1 where V grows past max G: the run of points with V > G that ends at the top
-    of the order. It begins just above the highest point with G ≥ V (the envelope's last contact
-    with the returns), and C is V there when the run holds at least W points. Otherwise nothing
-    deviates and C = max V (nothing is clipped): when the run is shorter than W, and when no
-    point has G ≥ V, since an envelope that never meets the returns has no point where it starts
-    to leave them.
+    deviate from the Monte Carlo return at state s_i if V(s_j) > G_j for i ≤ j < i + 10000" (W
+    here), and C = V(s') for the starting point s' of this deviation. The deviation is the region on
+    the right of Figure 1 where V grows past max G: the run of points with V > G that ends at the
+    top of the order (our reading; the authors' code, ``plot_envelope_with_clipping``, also searches
+    down from the top of the order, in strides of W). It begins just above the highest point with
+    G ≥ V (the envelope's last contact with the returns), and C is V there when the run holds at least
+    W points. Otherwise nothing deviates and C = max V (nothing is clipped): when the run is shorter
+    than W, and when no point has G ≥ V, since an envelope that never meets the returns has no point
+    where it starts to leave them.
     """
     v = np.asarray(values, np.float64)
     order = np.argsort(v, kind="stable")

@@ -1,4 +1,5 @@
-"""Behavioural cloning on the selected pairs (paper §4.3, Table 3; docs/design.md §4.5).
+"""Behavioural cloning on the selected pairs (paper §4.2, Algorithm 1 lines 8-10, Table 3;
+docs/design.md §4.5).
 
 Used by BAIL, plain BC and the naive selections. The selected data stay on the device and each
 stretch of updates between two evaluations is one jitted ``lax.scan``.
@@ -22,7 +23,7 @@ from bail.nets import Params, Policy, device_states, init_mlp, mlp, squash, to_n
 
 @dataclass(frozen=True)
 class BCConfig:
-    """Behavioural cloning of the selected pairs (paper §4.3, Table 3): ``[bc]`` of a run's config.
+    """Behavioural cloning of the selected pairs (paper §4.2, Table 3): ``[bc]`` of a run's config.
 
     Attributes:
         hidden: hidden layer sizes of the policy network, paper Table 3

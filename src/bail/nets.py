@@ -55,7 +55,8 @@ def mlp(params: Params, x: jax.Array) -> jax.Array:
 
 def squash(u, low, high, xp=jnp):
     """``centre + half-range · tanh(u)``: u mapped into the action bounds [low, high] (the tanh output
-    of paper Table 3, and of every actor, decoder and policy here). ``xp`` is the array module."""
+    of the BAIL authors' policy, and of every actor, decoder and policy here). ``xp`` is the array
+    module."""
     return (high + low) / 2 + (high - low) / 2 * xp.tanh(u)
 
 
@@ -106,7 +107,7 @@ class Policy:
     """A deterministic tanh policy on exported weights, used for every roll-out.
 
     Returns actions ``centre + half_range · tanh(mlp((obs − mean) / std))``, i.e. tanh scaled to
-    the action bounds (paper Table 3), for a batch of observations.
+    the action bounds (the BAIL authors' code), for a batch of observations.
     """
 
     layers: list[dict[str, np.ndarray]]

@@ -24,9 +24,9 @@ def border_score(returns, values, xp=np):
     """Closeness of each return to the envelope, ordered as eq. (4) orders it: G/V where V > 0.
 
     Eq. (4) keeps ``G_i > x·V(s_i)``, i.e. the relative gap (V − G)/V below 1 − x; for V > 0 that
-    is G/V > x, and BAIL keeps the top p of the points by G/V. The paper's batches have V > 0
-    throughout; where V < 0 (early HalfCheetah data), G > x·V would ask for a return *above* the
-    envelope, and G/V orders the points backwards. So the gap is measured relative to |V|:
+    is G/V > x, and BAIL keeps the top p of the points by G/V. The paper does not say what it
+    does where V ≤ 0; where V < 0 (early HalfCheetah data), G > x·V would ask for a return *above*
+    the envelope, and G/V orders the points backwards. So the gap is measured relative to |V|:
     (V − G)/|V| < 1 − x, i.e. the score 1 − (V − G)/|V|, which is G/V for V > 0 (the paper's
     ordering, unchanged) and 2 − G/V for V < 0. At V = 0 the score is +∞ for G > 0, 1 for G = 0
     and −∞ for G < 0. Points with V > 0 keep their order among themselves. ``xp`` is the array

@@ -33,7 +33,7 @@ from bail.nets import Params, init_mlp, mlp, soft_update, squash
 class DDPGConfig:
     """DDPG hyper-parameters; defaults are the BAIL paper's DDPG batches (docs/design.md §4.8)."""
 
-    actor_hidden: tuple[int, int] = (400, 300)  # Lillicrap et al. 2016 §7, BAIL §5
+    actor_hidden: tuple[int, int] = (400, 300)  # Lillicrap et al. 2016 §7
     critic_hidden: tuple[int, int] = (400, 300)  # action joins at the 2nd layer, Lillicrap §7
     actor_lr: float = 1e-4  # Lillicrap §7
     critic_lr: float = 1e-3  # Lillicrap §7

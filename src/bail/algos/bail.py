@@ -1,11 +1,14 @@
-"""BAIL, static version (paper Algorithm 1), top to bottom (docs/design.md §4.2-§4.5).
+"""BAIL, static version (paper Algorithm 1 with appendix B.3's clipping), top to bottom in five
+steps (docs/design.md §4.2-§4.5):
 
-1. Monte-Carlo returns G of every pair (eq. 1) with the §4.1 augmentation: :func:`batch_returns`;
-2. the upper envelope V of eq. (3), fitted with early stopping (§4.1): :func:`upper_envelope`;
+1. Monte-Carlo returns G of every pair (line 2, eq. 1) with the §4.1 augmentation:
+   :func:`batch_returns`;
+2. the upper envelope V of eq. (3) (lines 3-6), fitted with early stopping (§4.1):
+   :func:`upper_envelope`;
 3. its clipping value C (appendix B.3), part of the same fit;
-4. the pairs whose return is near min(V, C): the top p by G/V, eq. (4) (or eq. (5) for BAIL-TD,
-   or weights for bail-weighted): :func:`select_pairs`;
-5. behavioural cloning on them (Table 3): :func:`imitation_program`.
+4. the pairs whose return is near min(V, C) (line 7): the top p by G/V, eq. (4) (or eq. (5) for
+   BAIL-TD, or weights for bail-weighted): :func:`select_pairs`;
+5. behavioural cloning on them (lines 8-10, Table 3): :func:`imitation_program`.
 
 ``bail train``, ``bail envelope`` and ``bail select`` (:func:`selected_batch`) all run these steps.
 The module registers BAIL (``bail``), BAIL-TD (``bail-td``, eq. 5), bail-weighted (§6's third
@@ -45,7 +48,7 @@ from bail.selection import (
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Returns, envelope and best-action selection (Algorithm 1, steps 1-4): ``[selection]``.
+    """Returns, envelope and best-action selection (Algorithm 1 lines 2-7, with B.3's clipping): ``[selection]``.
 
     Attributes:
         fraction: selected fraction p, paper §4.2 ("p = 25") and Table 3

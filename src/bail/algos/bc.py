@@ -1,7 +1,8 @@
-"""Plain behavioural cloning on every pair of the batch: the paper's BC baseline (§5, Table 1).
+"""Plain behavioural cloning on every pair of the batch: the paper's BC baseline (§5, Figure 2).
 
-The imitation step of BAIL (Table 3's network, loss and optimiser, ``bail.imitation``) without a
-selection, so that BC and BAIL differ only in the pairs they imitate.
+The imitation step of BAIL (``bail.imitation``; appendix B.2: BC's network, learning rate and
+minibatch are Table 3's) without a selection, so that BC and BAIL differ only in the pairs they
+imitate.
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ Each iteration draws one minibatch of b pairs (uniformly, with replacement) and
    which measures the gap relative to |V| where V ≤ 0, as the static selection does);
 3. keeps the ⌈p_t·b⌉ rows with the highest score — eq. (4) with x the minibatch's (1 − p_t)
    quantile of G/V, ties broken by position in the minibatch;
-4. takes one behavioural-cloning step (Table 3: 400-300 ReLU, tanh to the bounds, Adam) on the
-   kept rows only.
+4. takes one behavioural-cloning step (Table 3's 400-300 network and Adam; ReLU and tanh to the
+   bounds as in the authors' code) on the kept rows only.
 
 p_t is the constant p, or falls linearly from 1 to p over the first ``anneal_updates`` iterations.
 Unlike static BAIL (Algorithm 1) there is no hold-out set, no early stopping and no clipping
@@ -51,7 +51,7 @@ class ProgressiveConfig:
     as for static BAIL.
 
     Attributes:
-        minibatch: b, the envelope's minibatch of Table 2; the authors' code: batch_size = 1000
+        minibatch: b, the envelope's minibatch (ours: the paper gives none; the authors' code: 1000)
         anneal_updates: > 0: p_t from 1 to p linearly over this many iterations; 0: constant p,
             the authors' later code's default (pct_anneal_type = "constant")
     """
@@ -99,8 +99,8 @@ def minibatch_mask(returns: jax.Array, values: jax.Array, fraction: jax.Array) -
 
 def masked_bc_loss(params: Params, obs: jax.Array, actions: jax.Array, mask: jax.Array,
                    low: jax.Array, high: jax.Array) -> jax.Array:
-    """The MSE of Table 3 between the tanh-scaled policy action and the batch action, averaged
-    over the rows where ``mask`` is True only."""
+    """The squared error of Algorithm 1's line 10 between the tanh-scaled policy action and the batch
+    action, averaged over the rows where ``mask`` is True only."""
     per_row = jnp.mean((squash(mlp(params, obs), low, high) - actions) ** 2, axis=1)
     return jnp.sum(jnp.where(mask, per_row, 0.0)) / jnp.sum(mask)
 
@@ -170,7 +170,7 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
 
 
 def _progressive_on_batch(config, batch, act_low: np.ndarray, act_high: np.ndarray, selection: None) -> Program:
-    """Progressive BAIL on ``batch``, with the returns of Algorithm 1's step 1 (``config.selection``)."""
+    """Progressive BAIL on ``batch``, with the returns of Algorithm 1's line 2 (``config.selection``)."""
     return progressive_program(batch.observations, batch.actions, batch_returns(batch, config.selection),
                                act_low, act_high, config.selection.fraction, config.progressive,
                                config.selection.envelope, config.bc)

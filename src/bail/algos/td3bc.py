@@ -15,7 +15,7 @@ them). Per update, on a minibatch B of N transitions drawn uniformly from the ba
 
 h is the action half-range. For ``td3bc`` the imitation minibatch I is B itself (the paper's
 (π(s) − a)² on the same pairs). For ``bail-td3bc`` I is a minibatch of N drawn from the pairs
-BAIL selects (eq. 4, Algorithm 1 steps 1-4), while the critic and the Q term keep learning from
+BAIL selects (eq. 4, Algorithm 1 lines 2-7), while the critic and the Q term keep learning from
 every transition: the policy imitates the best actions and a critic of the whole batch moves it
 towards higher value. α = 0 makes bail-td3bc BC on BAIL's pairs with TD3+BC's networks. The
 ``bail-critic`` of commit 810c56a, measured in docs/results/beyond at 20 k updates, differed: it
@@ -194,7 +194,7 @@ def _td3bc(config, batch, act_low, act_high, selection) -> Program:
 
 
 def _bail_selection(config, batch, progress: bool = False):
-    """The pairs BAIL imitates (Algorithm 1, steps 1-4), with the run's [selection] settings."""
+    """The pairs BAIL imitates (Algorithm 1 lines 2-7), with the run's [selection] settings."""
     return select_pairs(batch, "bail", config.selection, seed=config.seed, progress=progress)
 
 
