@@ -199,11 +199,11 @@ def test_env_fingerprint_plays_the_episodes_its_docstring_names(script):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-SCRIPTS = [*(f"experiments/{name}.py" for name in ("budget_check", "compare_selectors", "env_fingerprint",
-                                                    "export_results", "fidelity", "selection_origin")),
-           *(f"bench/{name}.py" for name in ("ensemble_cost", "envelope_budget", "envelope_cache", "memory_stages",
-                                             "peer_costs", "peer_speed", "run", "selection_rules", "soak",
-                                             "xla_profile"))]
+# Every script under experiments/ and bench/, so that a new one is held to this too, but for a module
+# without a command line (flops) and the scripts that run in d3rlpy's or PyTorch's own venv.
+NOT_BAIL_SCRIPTS = {"bench/flops.py", "bench/d3rlpy_offline.py", "bench/d3rlpy_reference.py", "bench/torch_reference.py"}
+SCRIPTS = sorted(p for p in (str(f.relative_to(ROOT)) for d in ("experiments", "bench") for f in (ROOT / d).glob("*.py"))
+                 if p not in NOT_BAIL_SCRIPTS)
 
 
 @pytest.mark.parametrize("path", SCRIPTS)
