@@ -1,9 +1,13 @@
+import inspect
 import math
 import os
 import runpy
 import subprocess
 import sys
 import tempfile
+from contextlib import contextmanager
+from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 # Before JAX is imported: the processes of one test session (pytest-xdist's workers, the CLI in
@@ -19,6 +23,7 @@ os.environ["BAIL_CACHE"] = "off"
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+import bail.agents  # noqa: E402
 from bail.algos.registry import algorithm  # noqa: E402
 from bail.cli import main  # noqa: E402
 from bail.data import Batch, save_batch  # noqa: E402
@@ -31,6 +36,19 @@ def hopper_like_batch(m=3000, seed=0, episode=500) -> Batch:
     return Batch(obs[:-1], rng.uniform(-1, 1, (m, 3)).astype(np.float32),
                  rng.normal(size=m).astype(np.float32), obs[1:], np.zeros(m, bool),
                  np.arange(m) % episode == episode - 1, {"env_id": "Hopper-v5"})
+
+
+@contextmanager
+def small_agents():
+    """Inside it, `collect` builds its behaviour agents with two 32-unit layers in every network:
+    for the tests of the collection loop (order, flags, checkpoints, seeds), which do not depend on
+    the agents' widths; the agents' own tests build them at their defaults."""
+    with pytest.MonkeyPatch.context() as m:
+        for name, cls in list(bail.agents.AGENTS.items()):
+            default = inspect.signature(cls).parameters["config"].default
+            m.setitem(bail.agents.AGENTS, name, partial(cls, config=replace(default, actor_hidden=(32, 32),
+                                                                            critic_hidden=(32, 32))))
+        yield
 
 
 @pytest.fixture

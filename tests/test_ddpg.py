@@ -6,8 +6,9 @@ import platform
 
 import numpy as np
 import pytest
+from conftest import small_agents
 
-from bail.agents import DDPG, make_agent
+from bail.agents import DDPG, DDPGConfig, make_agent
 from bail.agents.base import ReplayBuffer, _write_chunk
 from bail.agents.ddpg import update_many
 from bail.collect import CollectConfig, collect, final_policy_stats
@@ -55,7 +56,8 @@ def test_replay_insert_compiles_once_for_any_episode_length():
 
 def test_update_reduces_critic_loss_on_a_fixed_buffer():
     rng = np.random.default_rng(2)
-    agent = DDPG(OBS_DIM, LOW, HIGH, capacity=200, seed=0)
+    agent = DDPG(OBS_DIM, LOW, HIGH, capacity=200, seed=0, config=DDPGConfig(actor_hidden=(64, 64),
+                                                                             critic_hidden=(64, 64)))
     # All terminal: the critic target is the reward itself, a plain regression problem.
     agent.add_episode(*random_transitions(rng, 200), np.ones(200, bool))
     first = agent.update(20)["critic_loss"]
@@ -110,7 +112,8 @@ TINY = CollectConfig(env_id="Hopper-v5", agent="ddpg", noise=0.5, steps=800, see
 
 @pytest.fixture(scope="module")
 def tiny_batch():
-    return collect(TINY, progress=False)
+    with small_agents():
+        return collect(TINY, progress=False)
 
 
 def test_collect_buffer_order_and_flags(tiny_batch):

@@ -2,6 +2,7 @@
 registered algorithm's same-seed-same-bits is in tests/test_algorithms.py."""
 
 import numpy as np
+from conftest import small_agents
 
 from bail.cli import main
 from bail.collect import CollectConfig, collect
@@ -23,8 +24,9 @@ def test_train_same_seed_same_bits_another_seed_other_bits(tiny_h5, tmp_path, ca
 
 def test_collect_same_seed_same_buffer():
     cfg = dict(steps=400, start_steps=300, eval_every=400, eval_episodes=1)  # 400 agent updates, 100 steps of its policy
-    a, b = (collect(CollectConfig(seed=5, **cfg), progress=False) for _ in range(2))
-    c = collect(CollectConfig(seed=6, **cfg), progress=False)
+    with small_agents():
+        a, b = (collect(CollectConfig(seed=5, **cfg), progress=False) for _ in range(2))
+        c = collect(CollectConfig(seed=6, **cfg), progress=False)
     for key in ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts"):
         assert np.array_equal(getattr(a, key), getattr(b, key)), key
     assert not np.array_equal(a.observations, c.observations)

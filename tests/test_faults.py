@@ -215,7 +215,7 @@ def test_ray_cell_whose_worker_dies_is_retried_and_resumes(data, tmp_path, monke
         os._exit(1)
 
     monkeypatch.setattr(runner, "run_cell", dies_once)
-    sweep = sweep_from_spec({**sweep_spec(dataset, algos=("bail",)), "train": {
+    sweep = sweep_from_spec({**sweep_spec(dataset, algos=("bail", "bc")), "train": {
         "updates": 40, "eval_every": 20, "eval_episodes": 1, "selection": {"envelope": dict(FIT)}}}, out)
     try:
         summary = run_sweep(sweep, out, backend="ray", workers=2, log=lambda _: None)
@@ -226,8 +226,9 @@ def test_ray_cell_whose_worker_dies_is_retried_and_resumes(data, tmp_path, monke
                          log=lambda _: None)
     finally:
         ray.shutdown()
-    assert (summary.ran, summary.failed) == (1, [])
-    assert [p.read_text() for p in marks.glob("*.resumed")] == ["True"]
+    assert (summary.ran, summary.failed) == (2, [])  # the two cells on two workers, each died once
+    assert [p.read_text() for p in marks.glob("*.resumed")] == ["True", "True"]
+    assert all((c.out / "policy.safetensors").exists() for c in sweep.train)
     assert (sweep.train[0].out / "metrics.csv").read_bytes() == (ref / "metrics.csv").read_bytes()
     assert lost.ran == 1 and "WorkerCrashedError" in lost.failed[0][1]
 

@@ -1,11 +1,13 @@
 import numpy as np
 
-from bail.imitation import bc_program
+from bail.imitation import BCConfig, bc_program
 from bail.loop import run_program
+
+SMALL = BCConfig(hidden=(64, 64))  # these tests are about the loop and the loss, not the width
 
 
 def train_bc(obs, act, low, high, updates, eval_every, seed, on_eval=None, resume=None):
-    return run_program(bc_program(obs, act, low, high), updates, eval_every, seed, on_eval, resume)
+    return run_program(bc_program(obs, act, low, high, SMALL), updates, eval_every, seed, on_eval, resume)
 
 
 def linear_task(seed=0, m=2000):

@@ -24,7 +24,7 @@ def finished(run):
 
 def test_kill_and_resume_gives_identical_run(tiny_h5, tmp_path):
     ref = tmp_path / "ref"
-    subprocess.run(cli("train", "--dataset", str(tiny_h5), "--out", str(ref), *ARGS), check=True)
+    assert main(["train", "--dataset", str(tiny_h5), "--out", str(ref), *ARGS]) == 0
     ref_policy, _ = load_tensors(ref / "policy.safetensors")
     rng = np.random.default_rng(0)
     # one kill, mid-training (bench/soak.py kills at 20 random points of both commands;
@@ -44,7 +44,7 @@ def test_kill_and_resume_gives_identical_run(tiny_h5, tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         assert not (run / "policy.safetensors").exists() or proc.returncode == 0
-        subprocess.run(cli("train", "--resume", "--out", str(run), "--quiet"), check=True)
+        assert main(["train", "--resume", "--out", str(run), "--quiet"]) == 0
         policy, _ = load_tensors(run / "policy.safetensors")
         same = finished(run) == finished(ref) and all(np.array_equal(policy[k], ref_policy[k]) for k in ref_policy)
         identical += same

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_collected_batch_is_well_formed
+from conftest import assert_collected_batch_is_well_formed, small_agents
 
 import bail.collect
 from bail.agents import SAC, SACConfig, make_agent
@@ -199,7 +199,8 @@ TINY = CollectConfig(env_id="Hopper-v5", agent="sac", noise=0.3, steps=600, seed
 
 @pytest.fixture(scope="module")
 def tiny_batch():
-    return collect(TINY, progress=False)
+    with small_agents():
+        return collect(TINY, progress=False)
 
 
 def test_collect_sac_batch(tiny_batch):
@@ -215,7 +216,8 @@ def test_collect_resume_gives_identical_sac_batch(tiny_batch, tmp_path, monkeypa
     # One checkpoint, at the first episode end after 350 steps (past the random phase); the
     # finished run leaves it behind, and resuming from it must replay the rest exactly.
     ckpt = tmp_path / "sac.ckpt"
-    full = collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350)
+    with small_agents():
+        full = collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350)
     t_saved = int(load_tensors(ckpt)[1]["t"])
     assert TINY.start_steps < t_saved < TINY.steps
 
@@ -229,7 +231,8 @@ def test_collect_resume_gives_identical_sac_batch(tiny_batch, tmp_path, monkeypa
         return env
 
     monkeypatch.setattr(bail.collect, "make_env", counting_make_env)
-    resumed = collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350, resume=True)
+    with small_agents():
+        resumed = collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350, resume=True)
     assert len(steps) == TINY.steps - t_saved  # it really continued from the checkpoint
     for key in KEYS:
         assert getattr(resumed, key).tobytes() == getattr(full, key).tobytes() == getattr(tiny_batch, key).tobytes()
@@ -238,7 +241,8 @@ def test_collect_resume_gives_identical_sac_batch(tiny_batch, tmp_path, monkeypa
 
 def test_cli_collect_sac_uses_the_agents_start_steps_by_default(tmp_path):
     out = tmp_path / "sac.h5"
-    assert main(["collect", "--agent", "sac", "--steps", "600", "--seed", "1", "--out", str(out), "--quiet"]) == 0
+    with small_agents():
+        assert main(["collect", "--agent", "sac", "--steps", "600", "--seed", "1", "--out", str(out), "--quiet"]) == 0
     batch = load_batch(out)
     assert batch.attrs["start_steps"] == SAC.start_steps == 10_000
     assert np.all(batch.actions >= -1) and np.all(batch.actions <= 1)

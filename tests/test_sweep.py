@@ -1,4 +1,5 @@
-"""`bail sweep` and `bail report`: grid parsing, resuming, the local and Ray backends, the report."""
+"""`bail sweep` and `bail report`: grid parsing, resuming, the local backend, the report (the Ray
+backend, with a worker that dies, is in tests/test_faults.py)."""
 
 import csv
 import json
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_ok
 from safetensors.numpy import save_file
 
 from bail.cli import main
@@ -197,7 +199,7 @@ def test_a_collection_cell_run_alone_stores_its_batch_attributes(tmp_path):
     assert info["transitions"] == 300 and info["agent"] == "ddpg" and "final_policy_mean" in info
 
 
-def test_killed_sweep_resumes_without_redoing_finished_cells(tiny_h5, tmp_path):
+def test_killed_sweep_resumes_without_redoing_finished_cells(tiny_h5, tmp_path, capsys):
     toml_lines = ['name = "k"', "seeds = [0, 1, 2, 3]", 'algos = ["bc"]', "[train]", "updates = 400",
                   "eval_every = 100", "eval_episodes = 1", "[[batches]]", 'env = "Hopper-v5"',
                   f'dataset = "{tiny_h5}"', 'name = "tiny"']
@@ -213,22 +215,10 @@ def test_killed_sweep_resumes_without_redoing_finished_cells(tiny_h5, tmp_path):
     proc.wait()
     assert first.exists()
     stamp = first.stat().st_mtime_ns
-    done = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    done = run_ok(["sweep", "--config", str(toml), "--out", str(out)], capsys)
     assert "1 already finished" in done or "2 already finished" in done
     assert first.stat().st_mtime_ns == stamp
     assert all((out / "runs" / "tiny" / "bc" / f"s{i}" / "policy.safetensors").exists() for i in range(4))
-
-
-def test_ray_backend_runs_a_tiny_sweep(tiny_h5, tmp_path):
-    ray = pytest.importorskip("ray")
-    out = tmp_path / "r"
-    sweep = sweep_from_spec(spec(tiny_h5, algos=("bc", "recent")), out)
-    try:
-        summary = run_sweep(sweep, out, backend="ray", workers=2, log=lambda _: None)
-    finally:
-        ray.shutdown()
-    assert (summary.ran, summary.failed) == (2, [])
-    assert all((c.out / "metrics.csv").exists() and (c.out / "policy.safetensors").exists() for c in sweep.train)
 
 
 EXPERIMENTS = sorted((Path(__file__).parent.parent / "experiments").glob("*.toml"))

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_collected_batch_is_well_formed
+from conftest import assert_collected_batch_is_well_formed, small_agents
 
 from bail.agents import TD3, TD3Config, make_agent
 from bail.agents.ddpg import actor_apply
@@ -215,7 +215,8 @@ TINY = CollectConfig(env_id="Hopper-v5", agent="td3", noise=0.3, steps=600, seed
 
 @pytest.fixture(scope="module")
 def tiny_batch():
-    return collect(TINY, progress=False)
+    with small_agents():
+        return collect(TINY, progress=False)
 
 
 def test_collect_td3_batch(tiny_batch):
@@ -229,9 +230,10 @@ def test_collect_td3_batch(tiny_batch):
 
 def test_collect_resume_gives_identical_td3_batch(tiny_batch, tmp_path):
     ckpt = tmp_path / "td3.ckpt"
-    collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350)
-    assert TINY.start_steps < int(load_tensors(ckpt)[1]["t"]) < TINY.steps
-    resumed = collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350, resume=True)
+    with small_agents():
+        collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350)
+        assert TINY.start_steps < int(load_tensors(ckpt)[1]["t"]) < TINY.steps
+        resumed = collect(TINY, progress=False, checkpoint=ckpt, checkpoint_every=350, resume=True)
     for key in KEYS:
         assert getattr(resumed, key).tobytes() == getattr(tiny_batch, key).tobytes()
     assert resumed.attrs == tiny_batch.attrs
