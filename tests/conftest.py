@@ -2,6 +2,7 @@ import inspect
 import math
 import os
 import runpy
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -14,7 +15,8 @@ from pathlib import Path
 # subprocesses, sweep workers) share a persistent compilation cache, so that a program compiled in
 # one is loaded by the others. A fresh directory per session: nothing carries over between sessions.
 _session = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"bail-tests-xla-{_session}"))
+_XLA_CACHE = str(Path(tempfile.gettempdir()) / f"bail-tests-xla-{_session}")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _XLA_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 # Every test fits its own envelopes (tests/test_cache.py turns the store on where it is tested), and
 # none writes into the home directory.
@@ -27,6 +29,13 @@ import bail.agents  # noqa: E402
 from bail.algos.registry import algorithm  # noqa: E402
 from bail.cli import main  # noqa: E402
 from bail.data import Batch, save_batch  # noqa: E402
+
+
+def pytest_sessionfinish(session):
+    """The process that made the session's compilation cache (xdist's controller, after its workers
+    have finished, or the only process) removes it."""
+    if os.environ["JAX_COMPILATION_CACHE_DIR"] == _XLA_CACHE and "PYTEST_XDIST_WORKER" not in os.environ:
+        shutil.rmtree(_XLA_CACHE, ignore_errors=True)
 
 
 def hopper_like_batch(m=3000, seed=0, episode=500) -> Batch:
