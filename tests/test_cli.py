@@ -19,12 +19,13 @@ from bail.cli import main
 from bail.nets import Policy
 
 FAST = ["--updates", "200", "--eval-every", "100", "--episodes", "2", "--quiet"]
-FIT = ["--selection.envelope.max-updates", "400"]  # bail's envelope, shortened
+FIT = ["--selection.envelope.max-updates", "400", "--selection.envelope.hidden", "32", "32"]  # a small, short envelope
+BC = ["--bc.hidden", "32", "32"]
 
 
 def test_train_evaluate_envelope(tiny_h5, tmp_path, capsys):
     run = tmp_path / "run"
-    out = run_ok(["train", "--dataset", str(tiny_h5), "--out", str(run), *FAST, *FIT], capsys)
+    out = run_ok(["train", "--dataset", str(tiny_h5), "--out", str(run), *FAST, *FIT, *BC], capsys)
     assert "final evaluation after 200 updates" in out
     assert "selected 750 " in out
     for name in ("config.json", "metrics.csv", "timings.csv", "policy.safetensors", "envelope.json", "envelope.png"):
@@ -119,9 +120,9 @@ def test_plain_d4rl_file_trains(tmp_path, capsys):
             f[key] = getattr(b, key)
         f["terminals"] = b.terminals.astype(np.float32)
         f["timeouts"] = b.timeouts.astype(np.float32)
-    out = run_ok(["train", "--dataset", str(path), "--out", str(tmp_path / "noenv"), *FAST, *FIT], capsys)
+    out = run_ok(["train", "--dataset", str(path), "--out", str(tmp_path / "noenv"), *FAST, *FIT, *BC], capsys)
     assert "evaluation skipped" in out
-    out = run_ok(["train", "--dataset", str(path), "--env", "Hopper-v5", "--out", str(tmp_path / "env"), *FAST, *FIT],
+    out = run_ok(["train", "--dataset", str(path), "--env", "Hopper-v5", "--out", str(tmp_path / "env"), *FAST, *FIT, *BC],
                  capsys)
     assert "final evaluation" in out
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import hopper_like_batch
+from conftest import hopper_like_batch, run_ok
 
 import bail.algos.bail
 import bail.nets
@@ -248,7 +248,7 @@ def _pool_workers(pid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
-def test_local_pool_cell_whose_worker_is_killed_is_resubmitted_and_resumes(data, tmp_path):
+def test_local_pool_cell_whose_worker_is_killed_is_resubmitted_and_resumes(data, tmp_path, capsys):
     dataset, _ = data
     toml = tmp_path / "s.toml"
     toml.write_text(f'name = "t"\nseeds = [0, 1]\nalgos = ["bail"]\n[train]\nupdates = 40\neval_every = 20\n'
@@ -257,12 +257,11 @@ def test_local_pool_cell_whose_worker_is_killed_is_resubmitted_and_resumes(data,
                     f'[[batches]]\nenv = "Hopper-v5"\ndataset = "{dataset}"\nname = "tiny"\n')
 
     def sweep(out):
-        return subprocess.Popen([sys.executable, "-m", "bail.cli", "sweep", "--config", str(toml), "--out", str(out),
-                                 "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        return ["sweep", "--config", str(toml), "--out", str(out), "--workers", "2"]
 
-    ref = sweep(tmp_path / "ref")  # pinned workers, as the killed sweep's: the same arithmetic
-    assert ref.wait(timeout=600) == 0
-    proc = sweep(tmp_path / "p")
+    run_ok(sweep(tmp_path / "ref"), capsys)  # pinned workers, as the killed sweep's: the same arithmetic
+    proc = subprocess.Popen([sys.executable, "-m", "bail.cli", *sweep(tmp_path / "p")], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
     started = tmp_path / "p" / "runs" / "tiny" / "bail" / "s0" / "config.json"  # written once its batch is loaded
     deadline = time.time() + 300
     while not started.exists() and time.time() < deadline and proc.poll() is None:
