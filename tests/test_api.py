@@ -2,6 +2,7 @@
 
 import json
 import re
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -56,8 +57,10 @@ def test_the_readme_example_runs_as_written(tmp_path, monkeypatch):
     readme = (Path(__file__).parent.parent / "README.md").read_text()
     block = re.search(r"## Python\n.*?```python\n(.*?)```", readme, re.S).group(1)
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # its run directory (out=None) goes there
     scope: dict = {}
     exec(compile(block, "README.md", "exec"), scope)
     assert scope["result"].selected == 45_000  # ⌈0.25 · 180 000⌉ of the shipped batch
     assert scope["actions"].shape == (3, 3) and np.all(np.abs(scope["actions"]) <= 1)
     assert np.isfinite(scope["score"].mean)
+    assert scope["result"].out.parent == tmp_path
