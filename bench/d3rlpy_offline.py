@@ -49,8 +49,9 @@ torch.set_num_threads(1)  # one core per run, as bail's sweep workers
 
 
 def fail(message: str) -> NoReturn:
-    """One line on stderr and exit status 2, as the bail command does for bad input."""
-    print(f"d3rlpy_offline: error: {message}", file=sys.stderr)
+    """One line on stderr, named after the script run, and exit status 2, as the bail command
+    does for bad input."""
+    print(f"{Path(sys.argv[0]).stem}: error: {message}", file=sys.stderr)
     raise SystemExit(2)
 
 

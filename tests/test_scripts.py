@@ -216,7 +216,7 @@ def test_scripts_refuse_a_bad_argument_in_one_line(path, script):
         assert r.stderr.startswith(f"{Path(path).stem}: error: ")
 
 
-def test_d3rlpy_offline_refuses_a_bad_argument_in_one_line(capsys):
+def test_d3rlpy_offline_refuses_a_bad_argument_in_one_line(capsys, monkeypatch):
     """Its parser, read from its source (d3rlpy is not here), given an option it does not have."""
     import argparse
     import ast
@@ -224,7 +224,8 @@ def test_d3rlpy_offline_refuses_a_bad_argument_in_one_line(capsys):
 
     tree = ast.parse((ROOT / "bench" / "d3rlpy_offline.py").read_text())
     nodes = [n for n in tree.body if getattr(n, "name", None) in ("fail", "Parser")]
-    scope: dict = {"argparse": argparse, "sys": sys, "NoReturn": NoReturn}
+    scope: dict = {"argparse": argparse, "sys": sys, "Path": Path, "NoReturn": NoReturn}
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "bench" / "d3rlpy_offline.py")])
     exec(compile(ast.Module(nodes, []), "d3rlpy_offline.py", "exec"), scope)
     ap = scope["Parser"]()
     ap.add_argument("--sweep", required=True)
