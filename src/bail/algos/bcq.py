@@ -1,4 +1,5 @@
-"""BCQ: batch-constrained deep Q-learning (Fujimoto, Meger, Precup 2019, Algorithm 1; docs/design.md §4.7).
+"""BCQ: batch-constrained deep Q-learning (Fujimoto, Meger, Precup 2019, Algorithm 1; the BAIL
+paper cites its 2018 preprint as Fujimoto et al. 2018a; docs/design.md §4.7).
 
 The BAIL paper's main baseline, following the authors' continuous-control code
 (sfujim/BCQ, ``continuous_BCQ/BCQ.py``): a conditional VAE G_ω models the batch's actions, a
