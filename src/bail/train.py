@@ -387,7 +387,10 @@ def _extend_run(out: Path, config: TrainConfig) -> None:
 
 
 def _data_digest(data: tuple) -> str:
-    """SHA-256 of the training data's bytes, array after array, read in place (no copies)."""
+    """SHA-256 of the training data's bytes, array after array, read in place (no copies).
+
+    Not ``cache.digest`` (which also hashes dtypes, shapes and settings): this value is the
+    ``data_sha256`` of every saved run's checkpoint, so another hash would stop them resuming."""
     h = hashlib.sha256()
     for d in data:
         h.update(np.ascontiguousarray(d))  # type: ignore[arg-type]  # numpy's stubs: __buffer__ only on 3.12+
