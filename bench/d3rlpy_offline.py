@@ -63,6 +63,17 @@ class Parser(argparse.ArgumentParser):
         fail(message)
 
 
+def positive(text: str) -> int:
+    """An argparse type: ``bail.cli``'s positive integer, with its one-line refusal."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
 def load(path: Path) -> d3rlpy.dataset.MDPDataset:
     """The D4RL-layout batch as an MDPDataset; a buffer that stops mid-episode ends it there.
 
@@ -264,9 +275,9 @@ def main() -> None:
     ap.add_argument("--algos", nargs="+", choices=["td3bc", "iql"], default=["td3bc", "iql"])
     ap.add_argument("--seeds", nargs="+", type=int, help="default: the sweep's seeds (bail sweep's default: [0])")
     ap.add_argument("--batches", nargs="*", help="batch names (default: every batch of the sweep)")
-    ap.add_argument("--updates", type=int, help="default: the sweep's train.updates")
-    ap.add_argument("--eval-every", type=int, help="default: the sweep's train.eval_every")
-    ap.add_argument("--episodes", type=int, help="default: the sweep's train.eval_episodes")
+    ap.add_argument("--updates", type=positive, help="default: the sweep's train.updates")
+    ap.add_argument("--eval-every", type=positive, help="default: the sweep's train.eval_every")
+    ap.add_argument("--episodes", type=positive, help="default: the sweep's train.eval_episodes")
     args = ap.parse_args()
     protocol(args)
     jobs = []  # every description is checked before the first run: a bad one fails at once, not hours later

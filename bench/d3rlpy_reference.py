@@ -17,7 +17,7 @@ from pathlib import Path
 import d3rlpy
 import numpy as np
 from d3rlpy.logging import NoopAdapterFactory
-from d3rlpy_offline import Parser, load, make
+from d3rlpy_offline import Parser, load, make, positive
 
 
 def random_bc(m=100_000):
@@ -38,10 +38,8 @@ def main():
     p = Parser(description=__doc__.splitlines()[0])
     p.add_argument("--algo", choices=["bc", "td3bc", "iql"], default="bc")
     p.add_argument("--dataset", type=Path, help="batch file (td3bc and iql)")
-    p.add_argument("--updates", type=int, default=3000)
+    p.add_argument("--updates", type=positive, default=3000)
     args = p.parse_args()
-    if args.updates < 1:
-        p.error(f"--updates must be at least 1, got {args.updates}")
     if args.algo == "bc":
         model, dataset = random_bc()
     elif args.dataset is None:

@@ -217,22 +217,27 @@ def test_scripts_refuse_a_bad_argument_in_one_line(path, script):
 
 
 def test_d3rlpy_offline_refuses_a_bad_argument_in_one_line(capsys, monkeypatch):
-    """Its parser, read from its source (d3rlpy is not here), given an option it does not have."""
+    """Its parser, read from its source (d3rlpy is not here), given an option it does not have
+    and a count that is not positive."""
     import argparse
     import ast
     from typing import NoReturn
 
     tree = ast.parse((ROOT / "bench" / "d3rlpy_offline.py").read_text())
-    nodes = [n for n in tree.body if getattr(n, "name", None) in ("fail", "Parser")]
+    nodes = [n for n in tree.body if getattr(n, "name", None) in ("fail", "Parser", "positive")]
     scope: dict = {"argparse": argparse, "sys": sys, "Path": Path, "NoReturn": NoReturn}
     monkeypatch.setattr(sys, "argv", [str(ROOT / "bench" / "d3rlpy_offline.py")])
     exec(compile(ast.Module(nodes, []), "d3rlpy_offline.py", "exec"), scope)
     ap = scope["Parser"]()
     ap.add_argument("--sweep", required=True)
-    with pytest.raises(SystemExit) as e:
-        ap.parse_args(["--sweep", "s", "--no-such-option"])
-    err = capsys.readouterr().err
-    assert e.value.code == 2 and err == "d3rlpy_offline: error: unrecognized arguments: --no-such-option\n"
+    ap.add_argument("--updates", type=scope["positive"])
+    assert ap.parse_args(["--sweep", "s", "--updates", "7"]).updates == 7
+    for args, message in ((["--no-such-option"], "unrecognized arguments: --no-such-option"),
+                          (["--updates", "0"], "argument --updates: expected a positive integer, got '0'"),
+                          (["--updates", "x"], "argument --updates: expected a positive integer, got 'x'")):
+        with pytest.raises(SystemExit) as e:
+            ap.parse_args(["--sweep", "s", *args])
+        assert e.value.code == 2 and capsys.readouterr().err == f"d3rlpy_offline: error: {message}\n"
 
 def test_fidelity_compares_by_hand(tmp_path, script):
     # td3bc, batch A: bail 100, 120 (mean 110, std 14.1) against d3rlpy 80, 100 (90, 14.1): +22.2 %,
