@@ -229,8 +229,9 @@ def test_shipped_experiment_configs_parse(path, tmp_path):
     from bail.sweep.grid import read_sweep
     sweep, name = read_sweep(path, tmp_path), path.stem
     assert sweep.name == name and sweep.train
-    own = {"beyond": "ens-min", "beyond_td3": "ens-min", "peers": "td3bc", "peers_1m": "td3bc"}.get(name, "bcq")
-    assert {t.variant for t in sweep.train} >= {"bail", "bc", own}
+    own = {"beyond": {"bail", "bc", "ens-min"}, "beyond_td3": {"bail", "bc", "ens-min"}, "peers": {"bail", "bc", "td3bc"},
+           "peers_1m": {"bail", "bc", "td3bc"}, "fidelity_walker": {"iql"}}.get(name, {"bail", "bc", "bcq"})
+    assert {t.variant for t in sweep.train} >= own
 
 
 def test_bad_inputs_to_sweep_and_report_fail_in_one_line_and_write_nothing(tmp_path, capsys):
