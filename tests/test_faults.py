@@ -5,6 +5,7 @@ retried."""
 
 import errno
 import os
+import re
 import signal
 import stat
 import subprocess
@@ -266,11 +267,12 @@ def test_local_pool_cell_whose_worker_is_killed_is_resubmitted_and_resumes(data,
     deadline = time.time() + 300
     while not started.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.02)
-    for pid in _pool_workers(proc.pid):  # both workers, each with its cell in flight
+    assert started.exists() and not (started.parent / "policy.safetensors").exists(), "s0 never ran in flight"
+    for pid in _pool_workers(proc.pid):  # both workers: s0's is in flight, s1's too unless s1 already finished
         os.kill(pid, signal.SIGKILL)
     log, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, log
-    assert "a worker process died: restarting the pool and resubmitting 2 cell(s)" in log
+    assert re.search(r"a worker process died: restarting the pool and resubmitting [12] cell\(s\)", log), log
     assert "FAILED" not in log
     for seed in (0, 1):
         run, uninterrupted = (d / "runs" / "tiny" / "bail" / f"s{seed}" for d in (tmp_path / "p", tmp_path / "ref"))
