@@ -270,9 +270,14 @@ def test_local_pool_cell_whose_worker_is_killed_is_resubmitted_and_resumes(data,
     assert started.exists() and not (started.parent / "policy.safetensors").exists(), "s0 never ran in flight"
     for pid in _pool_workers(proc.pid):  # both workers: s0's is in flight, s1's too unless s1 already finished
         os.kill(pid, signal.SIGKILL)
+    killed_at = time.time()
     log, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, log
-    assert re.search(r"a worker process died: restarting the pool and resubmitting [12] cell\(s\)", log), log
+    # s1 in flight at the kill (its policy written only after it, by the resubmitted run): both cells
+    # resubmitted; s1 done before it: one, or two if its worker died before returning s1's result
+    s1_done = (tmp_path / "p" / "runs" / "tiny" / "bail" / "s1" / "policy.safetensors").stat().st_mtime < killed_at
+    resubmitted = "[12]" if s1_done else "2"
+    assert re.search(rf"a worker process died: restarting the pool and resubmitting {resubmitted} cell\(s\)", log), log
     assert "FAILED" not in log
     for seed in (0, 1):
         run, uninterrupted = (d / "runs" / "tiny" / "bail" / f"s{seed}" for d in (tmp_path / "p", tmp_path / "ref"))
