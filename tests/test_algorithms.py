@@ -1,7 +1,8 @@
 """The conformance test every registered algorithm passes (bail.algos.registry), through the
 public entry points: it trains, exports, saves and reloads its policy, `bail evaluate` replays its
 last evaluation, an interrupted run resumes to the same bits, the same seed gives the same bits, a
-bad or foreign setting is one line and exit 2, and `bail train --help` lists its settings with
+finished run extended by `--resume --updates N` gives the bits of the run started with N or is
+refused in one line (as its registration's ``horizon`` says), a bad or foreign setting is one line and exit 2, and `bail train --help` lists its settings with
 their defaults. An algorithm added to the registry is tested here without a line of this file
 changing (conftest's SMALL only keeps the networks small where an algorithm has them)."""
 
@@ -70,6 +71,20 @@ def test_trains_resumes_and_replays_bit_for_bit(name, tiny_h5, tmp_path, capsys,
     capsys.readouterr()
     run_ok(["train", "--resume", "--out", str(killed), "--quiet"], capsys)
     assert same_bits(ref, killed)
+    # a finished run of 20 updates extended to 40: the reference's bits, or refused as its
+    # registration says, leaving the run as it was
+    short = tmp_path / "short"
+    run_ok([*train_args(name, tiny_h5, short), "--updates", "20"], capsys)
+    before = {p.name: p.read_bytes() for p in short.iterdir()}
+    extend = ["train", "--resume", "--out", str(short), "--updates", "40", "--quiet"]
+    if algorithm(name).spans_run(bail.train.read_config(short)):
+        assert "cannot extend this run of 20 updates" in run_user_error(extend, capsys)
+        assert {p.name: p.read_bytes() for p in short.iterdir()} == before
+    else:
+        run_ok(extend, capsys)
+        assert same_bits(ref, short)
+        run_ok(["train", "--resume", "--out", str(short), "--quiet"], capsys)  # finished: nothing changes
+        assert same_bits(ref, short)
     # the saved policy loads, saves and loads again to the same actions
     policy = bail.train.load_policy(ref / "policy.safetensors")
     assert type(policy) is algorithm(name).policy

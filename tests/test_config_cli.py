@@ -171,15 +171,13 @@ def test_values_out_of_range_are_one_line(tmp_path, capsys, option, value, messa
 
 # --- resume -------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("algo", ["bc", "bail", "bail-weighted", "td3bc", "bail-td3bc"])
-def test_resume_with_more_updates_equals_the_longer_run(tiny_h5, tmp_path, capsys, algo):
-    small = {"selection.envelope.max_epochs": ["2"], "td3bc.hidden": ["32", "32"]}  # those the algorithm reads
-    common = ["--dataset", str(tiny_h5), "--algo", algo, "--eval-every", "20", "--episodes", "1", "--quiet",
-              *(a for key, values in small.items() if algorithm(algo).reads_path(key)
-                for a in (f"--{key.replace('_', '-')}", *values))]
+def test_iql_without_its_cosine_schedule_extends_to_the_longer_run(tiny_h5, tmp_path, capsys):
+    # the conformance test (tests/test_algorithms.py) sees IQL's default run refused extension;
+    # without the schedule over the run nothing spans its updates, and the extension is exact
+    common = ["--dataset", str(tiny_h5), "--algo", "iql", "--iql.no-cosine-schedule", "--iql.hidden", "32", "32",
+              "--eval-every", "20", "--episodes", "1", "--quiet"]
     short, long = tmp_path / "short", tmp_path / "long"
     run_ok(["train", *common, "--updates", "40", "--out", str(short)], capsys)
-    assert len((short / "metrics.csv").read_text().splitlines()) == 3
     out = run_ok(["train", "--resume", "--out", str(short), "--updates", "80", "--quiet"], capsys)
     assert "after 80 updates" in out
     run_ok(["train", *common, "--updates", "80", "--out", str(long)], capsys)
@@ -188,9 +186,17 @@ def test_resume_with_more_updates_equals_the_longer_run(tiny_h5, tmp_path, capsy
     (a, meta_a), (b, meta_b) = load_tensors(short / "policy.safetensors"), load_tensors(long / "policy.safetensors")
     assert meta_a == meta_b and a.keys() == b.keys()  # (safetensors orders the metadata at random)
     assert all(np.array_equal(a[k], b[k]) for k in a)
-    # resuming the finished, extended run changes nothing
-    run_ok(["train", "--resume", "--out", str(short), "--quiet"], capsys)
-    assert (short / "metrics.csv").read_bytes() == (long / "metrics.csv").read_bytes()
+
+
+def test_iql_refuses_an_extension_before_any_work(tiny_h5, tmp_path, capsys):
+    # the command, at a tiny size: one line, exit 2, the run's files unchanged
+    run = tmp_path / "r"
+    run_ok(["train", "--algo", "iql", "--dataset", str(tiny_h5), "--iql.hidden", "32", "32", "--updates", "40",
+            "--eval-every", "40", "--episodes", "1", "--quiet", "--out", str(run)], capsys)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    err = run_user_error(["train", "--resume", "--out", str(run), "--updates", "80"], capsys)
+    assert "cosine learning-rate schedule" in err and "--iql.no-cosine-schedule" in err and "another --out" in err
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
 
 
 def test_resume_refuses_other_changed_settings(tiny_h5, tmp_path, capsys):

@@ -139,6 +139,20 @@ def test_a_longer_sweep_extends_the_runs_copied_in_from_a_shorter_one(tiny_h5, t
     assert json.loads((longer / run / "config.json").read_text())["updates"] == 80
 
 
+def test_a_longer_sweep_refuses_copied_in_runs_it_cannot_extend_before_any_work(tiny_h5, tmp_path):
+    short, longer = tmp_path / "short", tmp_path / "long"
+    iql = spec(tiny_h5, algos=("iql",))
+    iql["train"] = {**TRAIN, "iql": {"hidden": [32, 32]}}
+    run_sweep(sweep_from_spec(iql, short), short, log=lambda _: None)
+    shutil.copytree(short / "runs", longer / "runs")
+    before = {p: p.read_bytes() for p in (longer / "runs").rglob("*") if p.is_file()}
+    iql["train"]["updates"] = 80
+    with pytest.raises(ConfigError, match="cannot be extended to them: the actor's cosine"):
+        run_sweep(sweep_from_spec(iql, longer), longer, log=lambda _: None)
+    assert {p: p.read_bytes() for p in (longer / "runs").rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in longer.iterdir()) == ["runs"]
+
+
 def test_report_is_reproduced_from_the_small_files_alone(tiny_h5, tmp_path):
     out = tmp_path / "exp"
     run_sweep(sweep_from_spec(spec(tiny_h5, seeds=(0, 1)), out), out, log=lambda _: None)

@@ -567,7 +567,8 @@ def _train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="run directory (default: runs/<dataset>-<algo>-s<seed>)")
     p.add_argument("--resume", action="store_true",
                    help="continue the interrupted run in --out with the settings of its config.json; "
-                        "a larger --updates extends a finished run, any other changed setting is refused")
+                        "a larger --updates extends a finished run (refused where a schedule spans the run, "
+                        "as IQL's cosine does), any other changed setting is refused")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--tensorboard", metavar="DIR", help="also log every evaluation (returns, normalised "
                    "scores, losses, pairs) as TensorBoard scalars in DIR; needs bail[tensorboard] (default: none)")

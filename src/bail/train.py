@@ -373,6 +373,9 @@ def _resumed_config(stored: TrainConfig, config: TrainConfig, out: Path) -> Trai
     if config.updates < stored.updates:
         raise ConfigError(f"{out}: --resume cannot shorten the run from {stored.updates} to "
                           f"{config.updates} updates")
+    if config.updates > stored.updates and (span := algorithm(stored.algo).spans_run(stored)):
+        raise ConfigError(f"{out}: cannot extend this run of {stored.updates} updates to the run started with "
+                          f"{config.updates}: {span}; train a new run with --updates {config.updates} in another --out")
     return config
 
 

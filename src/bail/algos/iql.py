@@ -52,9 +52,8 @@ class IQLConfig:
         critic_lr: the critics' learning rate, Adam, authors' code
         value_lr: the value network's learning rate, Adam, authors' code
         cosine_schedule: the actor's learning rate decays to 0 by a cosine over the run's updates,
-            authors' code (opt_decay_schedule = "cosine", over max_steps); a run extended by
-            --resume --updates N keeps its state and continues on the longer schedule, which is not
-            the run started with N
+            authors' code (opt_decay_schedule = "cosine", over max_steps); a run with it cannot be
+            extended by --resume --updates N (its first updates ran on the shorter cosine)
         batch_size: N, the minibatch, authors' code (256)
         gamma: discount γ, authors' code
         tau: τ_t of the target critics' soft update, authors' code (0.005)
@@ -207,4 +206,9 @@ def _iql(config, batch: Batch, act_low, act_high, selection) -> Program:
 # An IQL update (twin critics, the value network and the actor, 256-256, minibatch 256, no target
 # actor) took 11.7 ms against a BC update's 1.23 ms (400-300, minibatch 100) on one pinned core of
 # this project's machine (bench/peer_costs.py, 2026-12-17).
-register(Algorithm("iql", "IQL", (("iql", IQLConfig),), _iql, Policy, cost=9.5))
+def _horizon(config) -> str | None:
+    return ("the actor's cosine learning-rate schedule spans the run's own updates (runs started with "
+            "--iql.no-cosine-schedule extend)" if config.iql.cosine_schedule else None)
+
+
+register(Algorithm("iql", "IQL", (("iql", IQLConfig),), _iql, Policy, cost=9.5, horizon=_horizon))

@@ -85,6 +85,10 @@ class Algorithm:
         select: ``select(config, batch, progress) -> Selection``: the pairs it imitates, saved by
             the run and written by ``bail select``; None: it trains on the whole batch
         envelope: whether ``select`` fits an upper envelope (envelope.json and envelope.png)
+        horizon: ``horizon(config) -> str | None``: what in a run of ``config`` spans its total
+            ``updates`` (a schedule over the run), in words, or None when nothing does. A run
+            with a horizon cannot be extended by ``--resume --updates N`` to the run started with
+            N, so bail refuses to; None (the default): no setting ever gives one
     """
 
     name: str
@@ -96,6 +100,7 @@ class Algorithm:
     cost: float = 1.0
     select: Callable[..., Any] | None = None
     envelope: bool = False
+    horizon: Callable[[Any], str | None] | None = None
     config: type = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -108,6 +113,11 @@ class Algorithm:
     def defaults(self) -> TrainConfig:
         """The default run configuration of this algorithm."""
         return self.config(algo=self.name)
+
+    def spans_run(self, config: TrainConfig) -> str | None:
+        """What in a run of ``config`` spans its total updates (see ``horizon``), or None: a run
+        of ``config`` extended to N updates then equals the run started with N."""
+        return None if self.horizon is None else self.horizon(config)
 
     def reads_path(self, path: str) -> bool:
         """Whether the dotted setting ``path`` (a run field, or a field or table of its tables) is read."""

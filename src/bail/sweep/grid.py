@@ -163,7 +163,7 @@ class TrainCell:
     def done(self) -> bool:
         """Whether the run finished (its policy is written) with the cell's updates: a finished
         run of fewer (copied in from a shorter sweep) is extended, as ``bail train --resume
-        --updates`` does."""
+        --updates`` does, where its algorithm allows (``run_sweep`` refuses the others)."""
         return (self.out / "policy.safetensors").exists() and not self.shorter
 
     @property

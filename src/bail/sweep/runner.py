@@ -256,6 +256,16 @@ class _Ray:
         pass
 
 
+def _check_extensions(cells: tuple[TrainCell, ...]) -> None:
+    """ConfigError for the first run copied in with fewer updates than its cell's that cannot be
+    extended to the run started with the cell's (see ``Algorithm.horizon``)."""
+    for cell in cells:
+        if cell.shorter and (span := algorithm(cell.config.algo).spans_run(cell.config)):
+            raise ConfigError(f"{cell.out}: this run began with fewer updates than the cell's {cell.config.updates} "
+                              f"and cannot be extended to them: {span}; move it away and the sweep trains the "
+                              "cell afresh")
+
+
 def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: int = 1,
               address: str | None = None, log: Callable[[str], None] = print) -> SweepSummary:
     """Run every unfinished cell of ``sweep`` under ``out``; returns what ran, was skipped or failed.
@@ -270,6 +280,7 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
     out = Path(out)
     check_writable(out, directory=True)
     _new_spec(sweep, out)  # a different sweep fails here, before any batch is read
+    _check_extensions(sweep.train)
     collected = {c.batch: c for c in sweep.collect}
     # Read every existing batch before writing anything: a missing or malformed one leaves no
     # sweep directory behind.
