@@ -93,8 +93,8 @@ def test_run_killed_at_each_stage_resumes_to_the_same_result(data, tmp_path, mon
         kill_on_call(m, *STAGES[stage])
         with pytest.raises(Killed):
             train(config(dataset), run, progress=False)
-    if stage == "loading":  # nothing saved: --resume says so, the same command starts again
-        assert not run.exists()
+    if stage == "loading":  # nothing saved but the empty directory: --resume says so, the same command starts again
+        assert run.is_dir() and not any(run.iterdir())
         with pytest.raises(CheckpointError, match="nothing to resume.*without --resume"):
             train(None, run, progress=False, resume=True)
         train(config(dataset), run, progress=False)

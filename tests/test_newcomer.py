@@ -1,4 +1,4 @@
-"""What a new user hits in the first hour (issue 23): each test runs the command that showed it."""
+"""What a new user hits in the first hour: each test runs the command that showed it."""
 
 import argparse
 import inspect
@@ -174,5 +174,5 @@ def test_the_first_seconds_and_a_slow_first_stretch_say_what_happens(tiny_h5, tm
     captured = capsys.readouterr()
     out = captured.out.splitlines()
     assert out[0] == "bail train: loading JAX and the batch…"
-    assert "training bc on 3000 pairs for 20 updates, evaluating every 10 on 1 episodes" in out
-    assert "compiling, then 10 updates to the first evaluation" in captured.err
+    assert "training bc on 3000 pairs for 20 updates, evaluating every 10 on 1 episode" in out
+    assert "compiling, then 10 updates to the next evaluation" in captured.err

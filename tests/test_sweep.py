@@ -169,7 +169,7 @@ def test_report_is_reproduced_from_the_small_files_alone(tiny_h5, tmp_path):
     runs = out / "runs" / "tiny"
     png = plot_runs([runs / "bail" / "s0", runs / "bail" / "s1", runs / "bc" / "s0"], tmp_path / "curves.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
-    with pytest.raises(BailError, match="not a readable run directory"):
+    with pytest.raises(BailError, match="not a run directory"):
         plot_runs([tmp_path], tmp_path / "x.png")
 
 

@@ -26,10 +26,10 @@ def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | P
     the keys of a run's ``config.json`` — ``updates=20_000``, ``eval_every=2_000``,
     ``bc={"batch_size": 256}``, ``selection={"fraction": 0.1, "envelope": {"K": 1000}}`` — checked
     as ``bail train --config`` checks them. The run directory ``out`` (default: a new temporary
-    directory, named in ``result.out`` and, with ``progress``, printed; remove it when done)
-    holds what ``bail train`` writes; ``resume`` continues it; ``tensorboard`` also logs the
-    evaluations to that TensorBoard directory; ``progress`` shows the fit's and the training's
-    progress bars. ``result.metrics`` holds numbers (None where the run did not evaluate).
+    directory, named on stderr and in ``result.out``; remove it when done) holds what ``bail
+    train`` writes; ``resume`` continues it; ``tensorboard`` also logs the evaluations to that
+    TensorBoard directory; ``progress`` shows the fit's and the training's progress bars.
+    ``result.metrics`` holds numbers (None where the run did not evaluate).
     """
     if isinstance(data, Batch):
         batch, dataset = data, None
@@ -42,6 +42,6 @@ def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | P
         if resume:
             raise ConfigError("resume=True needs out, the run directory to continue")
         out = tempfile.mkdtemp(prefix=f"bail-{algo}-")
-        if progress:
-            print(f"bail.fit: run directory {out} (pass out= to choose it)", file=sys.stderr)
+        print(f"bail.fit: run directory {out}, a new temporary directory that stays until removed (pass out= to "
+              "choose it)", file=sys.stderr)
     return train(config, out, progress=progress, resume=resume, batch=batch, tensorboard=tensorboard)

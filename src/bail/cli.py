@@ -22,7 +22,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any, NoReturn  # noqa: E402
 
 from bail.errors import BailError, CheckpointError, ConfigError  # noqa: E402
-from bail.files import check_writable  # noqa: E402
+from bail.files import plural  # noqa: E402
 
 
 class Parser(argparse.ArgumentParser):
@@ -207,6 +207,10 @@ def cmd_train(args) -> None:
         print("bail train: loading JAX and the batch…", flush=True)
     from bail.train import train
 
+    if args.resume and args.out and Path(args.out).is_dir() and not any(Path(args.out).iterdir()):
+        # a run killed while loading its dataset left its directory empty: the same command starts it
+        print(f"bail train: nothing is saved in {args.out} yet: starting the run", file=sys.stderr)
+        args.resume = False
     config = train_config(args)
     out = Path(args.out) if args.out else _default_out(config.dataset, config.algo, config.seed)
 
@@ -238,7 +242,7 @@ def cmd_train(args) -> None:
         norm = "" if last["normalized_mean"] is None else f", normalised {last['normalized_mean']:.1f} (approx.)"
         print(f"final evaluation after {last['update']} updates: return "
               f"{last['return_mean']:.1f} ± {last['return_std']:.1f} "
-              f"over {episodes} episodes{norm}")
+              f"over {plural(episodes, 'episode')}{norm}")
         print(f"learning curve: bail plot {shlex.quote(str(result.out))}")
 
 
@@ -249,9 +253,10 @@ def _command(argv: list[str]) -> str:
 
 def cmd_plot(args) -> None:
     """`bail plot`: the learning curves of run directories in one PNG."""
+    from bail.plots import check_figure_path
     from bail.report import plot_runs
 
-    check_writable(args.out)
+    check_figure_path(args.out)
     print(f"wrote {plot_runs(args.runs, args.out, normalised=args.normalised)}")
 
 
@@ -260,22 +265,25 @@ def cmd_select(args) -> None:
     from bail.algos.bail import selected_batch
     from bail.algos.registry import algorithm
     from bail.data import save_batch
-    from bail.data.minari_io import export_minari
+    from bail.data.io import check_new_dataset
+    from bail.data.minari_io import check_new_minari, export_minari
     from bail.train import prepare_batch, shipped_batch_path
 
-    if args.out:
-        check_writable(args.out)
     config = train_config(args)
     spec = algorithm(config.algo)
     if spec.select is None:
         raise ConfigError(f"bail select takes --algo {' | '.join(selecting())}, not {config.algo!r}")
     source = config.dataset or str(shipped_batch_path())
+    if args.minari:
+        check_new_minari(args.minari, args.overwrite)
+    else:
+        check_new_dataset(args.out, args.overwrite, source)
     batch, env_id, _, _ = prepare_batch(config.dataset, config.env_id, config.clip_actions)
     if env_id is not None:
         batch.attrs["env_id"] = env_id
     rows, extra = selected_batch(batch, config, spec.select(config, batch, not args.quiet), source=source)
     if args.minari:
-        export_minari(rows, args.minari, env_id=config.env_id, step_infos=extra)
+        export_minari(rows, args.minari, env_id=config.env_id, overwrite=args.overwrite, step_infos=extra)
         where, load = f"local Minari dataset {args.minari}", f"minari:{args.minari}"
     else:
         save_batch(rows, args.out, extra=extra)
@@ -289,10 +297,10 @@ def cmd_envelope(args) -> None:
     """`bail envelope`: fit the upper envelope, print its fit statistics and plot Figure 1."""
     from bail.algos.bail import batch_returns, upper_envelope
     from bail.envelope import EnvelopeEnsemble, envelope_stats
-    from bail.plots import plot_envelope
+    from bail.plots import check_figure_path, plot_envelope
     from bail.train import prepare_batch
 
-    check_writable(args.out)
+    check_figure_path(args.out)
     config = train_config(args)
     batch, env_id, _, _ = prepare_batch(config.dataset, config.env_id, config.clip_actions)
     G = batch_returns(batch, config.selection)
@@ -352,8 +360,8 @@ def cmd_evaluate(args) -> None:
     res = evaluate(policy, env_id, episodes=episodes, seed=seed)
     norm = "" if res.normalized_mean is None else (
         f"; normalised {res.normalized_mean:.1f} ± {res.normalized_std:.1f} (approx. on v5)")
-    print(f"{env_id}: return {res.mean:.1f} ± {res.std:.1f} over {episodes} episodes (seeds {seed}-"
-          f"{seed + episodes - 1}){norm}")
+    seeds = f"seed {seed}" if episodes == 1 else f"seeds {seed}-{seed + episodes - 1}"
+    print(f"{env_id}: return {res.mean:.1f} ± {res.std:.1f} over {plural(episodes, 'episode')} ({seeds}){norm}")
 
 
 def cmd_collect(args) -> None:
@@ -381,7 +389,7 @@ def cmd_collect(args) -> None:
     n = max(1, sum(s >= start for s in a["eval_steps"]))  # final_policy_stats' window
     spread = "" if n < 2 else f" ± {a['final_policy_std']:.1f}"
     print(f"wrote {len(batch)} transitions to {out}; final policy {a['final_policy_mean']:.1f}{spread} "
-          f"(over {n} evaluation{'s' if n != 1 else ''} of {config.eval_episodes} episodes at the end of the "
+          f"(over {plural(n, 'evaluation')} of {plural(config.eval_episodes, 'episode')} at the end of the "
           "collection)")
 
 
@@ -410,7 +418,8 @@ def cmd_sweep(args) -> None:
                                  f"continue with: {_command(args.argv)}")
     summary = run_sweep(sweep, out, backend=args.backend, workers=args.workers, address=args.address,
                         log=lambda line: print(line, flush=True))
-    print(f"sweep {sweep.name}: ran {summary.ran} cells, {summary.skipped} were already finished; "
+    print(f"sweep {sweep.name}: ran {plural(summary.ran, 'cell')}, {summary.skipped} "
+          f"{'was' if summary.skipped == 1 else 'were'} already finished; "
           f"results in {out} (make the table and figures with: bail report {out})")
     raise_on_failures(summary)
 
@@ -420,7 +429,7 @@ def cmd_report(args) -> None:
     from bail.report import report, report_runs
 
     dirs = [Path(d) for d in args.experiment]
-    if len(dirs) == 1 and (dirs[0] / "runs").is_dir():
+    if len(dirs) == 1 and ((dirs[0] / "runs").is_dir() or (dirs[0] / "sweep.json").is_file()):
         written = report(dirs[0], args.out)
     else:
         written = report_runs(dirs, args.out or "report")
@@ -605,12 +614,15 @@ def _select_options(p: argparse.ArgumentParser) -> None:
     where.add_argument("--out", help="output file: .h5/.hdf5 (D4RL layout) or .npz (default: none; give --out "
                        "or --minari)")
     where.add_argument("--minari", help="new local Minari dataset id, e.g. bail/hopper-selected-v0 (default: none)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file or --minari dataset "
+                   "(never the input batch)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_config_options(
         p, [algorithm(name).config for name in selecting()], short=TRAIN_SHORT, types=SELECTION_TYPES,
         choices={"algo": selecting(), **selection_choices()}, helps=DATA_ENV_HELP,
         negative={"selection.envelope.clip": ("--no-clip",)}, groups={"": "data", **table_titles()},
-        only=lambda path: path in ("dataset", "env_id", "algo", "seed", "clip_actions") or "." in path)
+        only=lambda path: path in ("dataset", "env_id", "algo", "seed", "clip_actions") or (
+            "." in path and any(algorithm(name).selects_with(path) for name in selecting())))
     p.set_defaults(func=cmd_select)
 
 
@@ -678,7 +690,7 @@ def _plot_options(p: argparse.ArgumentParser) -> None:
     """The options of `bail plot`."""
     p.add_argument("runs", nargs="+", metavar="RUN", help="bail train run directories")
     p.add_argument("--out", default="curves.png", help="PNG file (default: curves.png)")
-    p.add_argument("--normalised", action="store_true",
+    p.add_argument("--normalised", "--normalized", action="store_true",
                    help="D4RL-normalised scores instead of returns (Hopper, Walker2d, HalfCheetah, Ant)")
     p.set_defaults(func=cmd_plot)
 

@@ -429,7 +429,8 @@ def fit_envelope(observations: np.ndarray, returns: np.ndarray, seed: int = 0, p
     if progress:
         gap = envelope_stats(V, G, envelope.clip)
         best_at = ", ".join(str(m.best_update) for m in members)
-        tqdm.write(f"envelope: stopped after {done} of at most {budget} updates, best at update {best_at}; mean V − G "
+        limit = f"of at most {budget}" if done <= budget else f"(the budget of {budget}, rounded up to whole epochs)"
+        tqdm.write(f"envelope: stopped after {done} updates {limit}, best at update {best_at}; mean V − G "
                    f"{gap['mean_gap']:.3g}, G ≤ V for {gap['fraction_at_or_below']:.2%} of the points, C = "
                    + ("off" if envelope.clip is None else f"{envelope.clip:.4g}"))
     release_freed_memory()  # the fit's device buffers and the clipping pass's sort
@@ -527,7 +528,7 @@ def _fit_members(obs: np.ndarray, G: np.ndarray, seed: int, progress: bool,
                 best[k] = {"params": to_numpy(member(params, k)), "loss": losses[k], "epoch": epoch, "update": done}
             elif done - best[k]["update"] >= patience:
                 active[k] = False
-        bar.update(epochs * n_batches)
+        bar.update(min(epochs * n_batches, budget - bar.n))  # the last epoch may pass the budget
         bar.set_postfix(val_loss=f"{min(losses):.4g}")
     bar.close()
 

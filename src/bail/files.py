@@ -104,6 +104,11 @@ def json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
+def plural(n: int, noun: str) -> str:
+    """``n`` and ``noun``, with an ``s`` unless n is 1: "1 episode", "10 episodes"."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def one_line(e: BaseException) -> str:
     """An exception's message on one short line, for the CLI's one-line errors."""
     text = " ".join(str(e).split()) or type(e).__name__

@@ -11,7 +11,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bail.files import atomic_write  # noqa: E402
+from bail.errors import ConfigError  # noqa: E402
+from bail.files import atomic_write, check_writable  # noqa: E402
+
+
+def check_figure_path(path: str | Path) -> None:
+    """Raise, before any work, unless a figure can be written at ``path``: ConfigError for a file
+    extension matplotlib does not draw (none means PNG), WriteError for a place bail cannot write."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    formats = matplotlib.backend_bases.FigureCanvasBase.get_supported_filetypes()
+    if suffix and suffix not in formats:
+        raise ConfigError(f"{path}: unknown figure format '.{suffix}' (expected "
+                          f"{', '.join('.' + f for f in sorted(formats))})")
+    check_writable(path)
 
 
 def plot_envelope(values: np.ndarray, returns: np.ndarray, clip: float | None, path: str | Path,

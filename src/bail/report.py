@@ -8,6 +8,7 @@ its result is the return at the last evaluation.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shutil
@@ -19,14 +20,15 @@ import numpy as np
 from scipy.stats import bootstrap, trim_mean
 
 from bail.algos.registry import algorithm, names
+from bail.data.io import batch_header
 from bail.envs import D4RL_REF_SCORES, normalized_score, reference_scores
-from bail.errors import ConfigError
+from bail.errors import BailError, ConfigError
 from bail.files import check_writable, write_text
 from bail.plots import Curve, plot_curves, tile_images
 
 TABLE1 = ("bcq", "bc", "bail")  # the paper's Table 1 columns after the final behaviour policy, BC added
 FIGURES = (  # file, what the paper calls it, algorithms compared (drawn when at least two of them ran;
-    # None: every column, drawn when there are more than a paper figure's three)
+    # None: every column, always drawn)
     ("fig2_learning_curves.png", "Figure 2", ("bail", "bcq", "bc")),
     ("fig3_selection.png", "Figure 3: all selections keep 25 %", ("bail", "highest", "recent")),
     ("ablation_clipping.png", "Figure 5: clipping ablation", ("bail", "no-clip")),
@@ -68,6 +70,13 @@ def normalised(run: Run) -> float | None:
 def read_evaluations(run_dir: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     """A run directory's ``config.json`` and the updates and mean returns of its evaluated rows
     of ``metrics.csv``; ConfigError for a directory that is not a readable run."""
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir}: no such directory")
+    if not (run_dir / "config.json").exists():
+        raise ConfigError(f"{run_dir}: not a run directory (no config.json); give a sweep directory, with its "
+                          "runs/, or run directories of bail train")
+    if not (run_dir / "metrics.csv").exists():
+        raise ConfigError(f"{run_dir}: the run has no evaluation yet (no metrics.csv)")
     try:
         config = json.loads((run_dir / "config.json").read_text())
         with open(run_dir / "metrics.csv", newline="") as f:
@@ -231,7 +240,7 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
     check_writable(out, directory=True)
     runs, batches = read_runs(exp), read_batches(exp)
     if not runs:
-        raise ConfigError(f"{exp}: no finished runs under {exp / 'runs'}")
+        raise ConfigError(f"{exp}: no finished runs under {exp / 'runs'} yet (bail sweep --status lists the cells)")
     try:
         spec = json.loads((exp / "sweep.json").read_text())
     except (OSError, ValueError):
@@ -242,20 +251,30 @@ def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
 
 def report_runs(run_dirs: Sequence[str | Path], out: str | Path) -> list[Path]:
     """:func:`report`'s tables and figures for run directories that are not a sweep's: each run's
-    batch is its dataset's file name and its column its algorithm; unfinished runs are refused."""
+    batch is its dataset's file name, its column its algorithm and the settings in which it differs
+    from other runs of that algorithm (:func:`setting_labels`), and its batch's final behaviour
+    policy what the batch file records, where it can be read; unfinished runs are refused."""
     out = Path(out)
     check_writable(out, directory=True)
-    runs = []
+    read = []
     for d in map(Path, run_dirs):
         config, updates, returns = read_evaluations(d)
         if not isinstance(config, dict) or "algo" not in config:
             raise ConfigError(f"{d}: not a readable run directory (config.json names no algo)")
         if not len(updates) or updates[-1] < int(config.get("updates", 0)):
             raise ConfigError(f"{d}: the run has not finished its evaluations (finish it with bail train --resume)")
-        batch = Path(str(config.get("resolved_dataset") or "batch")).stem
+        read.append((d, config, updates, returns))
+    runs, batches = [], {}
+    for (d, config, updates, returns), label in zip(read, setting_labels([(d, c) for d, c, *_ in read])):
+        dataset = config.get("resolved_dataset")
+        batch = Path(str(dataset or "batch")).stem
+        readable = isinstance(dataset, str) and (dataset.startswith("minari:") or Path(dataset).is_file())
+        if readable and batch not in batches:
+            with contextlib.suppress(BailError):  # the batch's own record of its behaviour, where it can be read
+                batches[batch] = batch_header(str(dataset))[0]
         env_id = config.get("resolved_env_id") or "no env"
-        runs.append(Run(batch, str(config["algo"]), int(config.get("seed", 0)), env_id, updates, returns, d))
-    return _write_report(runs, {}, [], "runs", out)
+        runs.append(Run(batch, label, int(config.get("seed", 0)), env_id, updates, returns, d))
+    return _write_report(runs, batches, [], "runs", out)
 
 
 def _behaviour_section(runs: list[Run], algos: list[str], batches: dict[str, dict], batch_names: list[str]) -> str:
@@ -430,7 +449,7 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
     final_behaviour = {b: behaviour_stats([batches[b]]) if b in batches else None for b in batch_names}
     for name, paper_figure, compared in FIGURES:
         present = [a for a in compared or algos if any(r.algo == a for r in runs)]
-        if len(present) < 2 or (compared is None and len(present) <= 3):  # at most a paper figure's three
+        if not present or (compared is not None and len(present) < 2):
             continue
         panels = {}
         for b in batch_names:
@@ -468,6 +487,42 @@ def _write_report(runs: list[Run], batches: dict[str, dict], order: list[str], n
 
 # config.json keys that differ between the seeds of one setting, or between machines
 UNGROUPED = ("seed", "evaluation_seed", "bail_version", "versions")
+# config.json keys that say which batch a run is on: its panel, or its report row, not its label
+BATCH_KEYS = ("dataset", "resolved_dataset", "env_id", "resolved_env_id")
+
+
+def _flat(table: dict, prefix: str = "") -> dict[str, str]:
+    out: dict[str, str] = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = json.dumps(value)
+    return out
+
+
+def setting_labels(runs: Sequence[tuple[Path, dict]], name: Callable[[str], str] = str) -> list[str]:
+    """A label for each (run directory, config.json) of ``runs``: ``name`` of its algorithm,
+    followed, where runs of that algorithm differ in other settings, by the settings that
+    differ (``bail (selection.fraction 0.1)``). Runs of one batch that share a label differ
+    in their seed alone, so they are drawn or tabled together; two of them with the same seed
+    raise ConfigError naming both."""
+    flat = [_flat({k: v for k, v in c.items() if k not in UNGROUPED + BATCH_KEYS}) for _, c in runs]
+    labels = []
+    for i, (_, config) in enumerate(runs):
+        peers = [j for j, (_, c) in enumerate(runs) if c.get("algo") == config.get("algo")]
+        paths = sorted({p for j in peers for p in flat[j]})
+        differ = [p for p in paths if p != "algo" and len({flat[j].get(p) for j in peers}) > 1]
+        shown = ", ".join(f"{p} {flat[i].get(p, '—')}" for p in differ)
+        labels.append(name(str(config.get("algo"))) + (f" ({shown})" if shown else ""))
+    seen: dict[tuple, Path] = {}
+    for (d, config), label in zip(runs, labels):
+        key = (label, config.get("seed"), *(json.dumps(config.get(k)) for k in BATCH_KEYS))
+        if key in seen:
+            raise ConfigError(f"{seen[key]} and {d}: the same settings and seed {config.get('seed')}; give each "
+                              "run once")
+        seen[key] = d
+    return labels
 
 
 def plot_runs(run_dirs: list[str | Path], path: str | Path, normalised: bool = False) -> Path:
@@ -476,7 +531,7 @@ def plot_runs(run_dirs: list[str | Path], path: str | Path, normalised: bool = F
     curve, named by its directory. ``normalised`` draws D4RL-normalised scores. Returns the PNG's
     path; raises ConfigError for a directory that is not a run or has no evaluation yet, and with
     ``normalised`` for an environment without reference scores."""
-    groups: dict[str, list[tuple[Path, dict, np.ndarray, np.ndarray]]] = {}
+    read = []
     for d in map(Path, run_dirs):
         config, updates, returns = read_evaluations(d)
         if not isinstance(config, dict) or "algo" not in config:
@@ -490,19 +545,19 @@ def plot_runs(run_dirs: list[str | Path], path: str | Path, normalised: bool = F
                                   f"{env_id or 'a run without an environment'} does not have (they exist for "
                                   f"{', '.join(D4RL_REF_SCORES)})")
             returns = np.array([normalized_score(env_id, float(r)) for r in returns])
-        key = json.dumps({k: v for k, v in config.items() if k not in UNGROUPED}, sort_keys=True)
-        groups.setdefault(key, []).append((d, config, updates, returns))
+        read.append((d, config, updates, returns))
+    groups: dict[tuple[str, str], list[tuple[Path, dict, np.ndarray, np.ndarray]]] = {}
+    for run, label in zip(read, setting_labels([(d, c) for d, c, *_ in read], legend)):
+        dataset = Path(str(run[1].get("resolved_dataset") or "batch")).stem
+        groups.setdefault((f"{dataset} ({run[1].get('resolved_env_id') or 'no env'})", label), []).append(run)
     panels: dict[str, dict[str, Curve]] = {}
     colours: dict[str, int] = {}
-    for group in groups.values():
-        d, config, updates, _ = group[0]
-        dataset = Path(str(config.get("resolved_dataset") or "batch")).stem
-        batch = f"{dataset} ({config.get('resolved_env_id') or 'no env'})"
-        algo = legend(config["algo"])
-        label = f"{algo} ({len(group)} seeds)" if len(group) > 1 else f"{algo}: {d}"
+    for (batch, label), group in groups.items():
+        d, _, updates, _ = group[0]
         n = min(len(g[3]) for g in group)
         y = np.stack([g[3][:n] for g in group])
-        panels.setdefault(batch, {})[label] = (updates[:n], y.mean(0), y.std(0), colours.setdefault(algo, len(colours)))
+        name = f"{label} ({len(group)} seeds)" if len(group) > 1 else f"{label}: {d}"
+        panels.setdefault(batch, {})[name] = (updates[:n], y.mean(0), y.std(0), colours.setdefault(label, len(colours)))
     path = Path(path)
     together = any(len(g) > 1 for g in groups.values())
     what = "normalised score" if normalised else "return"

@@ -12,16 +12,17 @@ finished), for selecting algorithms ``selection.safetensors`` (the selected pair
 of the batch and settings they were selected from) and, where the selection fits an envelope,
 ``envelope.json`` and ``envelope.png``.
 
-Stopping and resuming: every file is written atomically, in the order config.json → envelope
-files → selection → per evaluation metrics, timings, state → policy, and ``--resume`` continues
-from the files a stopped run (killed, or failed to write: disk full) left. Killed while loading
-its dataset, a run has saved nothing: the same command, without ``--resume``, starts it again
-(``--resume`` says so). Killed during the envelope fit, it fits again; later, it reuses the saved
-selection and continues from the last saved state, so it ends with the metrics and parameters
-of an uninterrupted run. A start that fails on its inputs during the selection (too few rows, a
-bad option) removes the config.json it wrote: a failed start leaves no run directory. On
-resuming, ``timings.csv`` continues from the seconds saved with the last state (or with the
-selection); the time an interruption lost (work after the last save, reloading) is not counted.
+Stopping and resuming: every file is written atomically, in the order config.json → envelope files
+→ selection → per evaluation metrics, timings, state → policy, and ``--resume`` continues from the
+files a stopped run (killed, or failed to write: disk full) left. Killed while loading its
+dataset, a run has saved nothing but its empty directory: ``bail train --resume`` then starts
+it, saying so (``train(resume=True)`` says to start it without ``resume``). Killed during the envelope fit, it
+fits again; later, it reuses the saved selection and continues from the last saved state, so it
+ends with the metrics and parameters of an uninterrupted run. A start that fails on its inputs
+during the selection (too few rows, a bad option) removes the config.json it wrote: a failed start
+leaves no run directory. On resuming, ``timings.csv`` continues from the seconds saved with the
+last state (or with the selection); the time an interruption lost (work after the last save,
+reloading) is not counted.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ from bail.envelope import envelope_stats
 from bail.envs import env_spaces
 from bail.errors import BailError, CheckpointError, ConfigError, WriteError
 from bail.evaluate import evaluate
-from bail.files import check_writable, write_json, write_text
+from bail.files import check_writable, one_line, plural, write_json, write_text
 from bail.host import host
 from bail.loggers import TensorBoardLogger
 from bail.loop import TrainState, run_program
@@ -97,6 +98,8 @@ def read_config(out: Path) -> TrainConfig:
     except ConfigError as e:
         raise CheckpointError(f"cannot resume: {e}") from None
     except FileNotFoundError:
+        if not out.is_dir():
+            raise CheckpointError(f"{out}: no such run directory, nothing to resume") from None
         raise CheckpointError(f"{out}: no config.json, nothing to resume (a run stopped while loading its "
                               "dataset saved nothing): run the same command again without --resume") from None
     except (OSError, ValueError) as e:
@@ -234,14 +237,32 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
                           "bail.algos.registry.configure")
     start = time.perf_counter()
     source_is_memory = batch is not None
-    batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions, batch)
-    selected_by = batch.attrs.get("selection")
+    # The run directory exists from here on: one killed while its dataset loads is left empty,
+    # and `bail train --resume` starts the run there; bad input removes it again.
+    created = not resume and not out.exists()
+    if created:
+        try:
+            out.mkdir(parents=True)
+        except OSError as e:
+            raise WriteError(f"{out}: cannot create the run directory ({one_line(e)})") from None
+    try:
+        batch, env_id, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions, batch)
+        selected_by = batch.attrs.get("selection")
+        if isinstance(selected_by, dict) and spec.episodes:
+            raise ConfigError(f"{config.dataset or 'the batch'}: holds the pairs `bail select --algo "
+                              f"{selected_by.get('algo')}` kept, which are not episodes, and --algo {config.algo} "
+                              f"computes returns over episodes: train it on the batch they came from "
+                              f"({batch.attrs.get('source', 'its source')}), or --algo bc on these pairs")
+    except BailError:
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
     if isinstance(selected_by, dict) and selected_by.get("rule") == "weighted":
         warnings.warn(f"this batch holds the pairs `bail select --algo {selected_by.get('algo')}` kept; --algo "
                       f"{config.algo} trains on them without their weights (bail-weighted on the source batch uses "
                       "them)", stacklevel=2)
     if not resume:  # the dataset has loaded: from here on a stopped run can be resumed
-        created = not out.exists()
         write_json(out / "config.json", {**spec.stored(config), "resolved_env_id": env_id,
                                          "resolved_dataset": IN_MEMORY if source_is_memory
                                          else config.dataset or str(shipped_batch_path()),
@@ -295,12 +316,17 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     logger = None if tensorboard is None else TensorBoardLogger(Path(tensorboard) / out.name)  # one per run
     bar = tqdm(total=config.updates, initial=state.update if state else 0,
                desc=f"{config.algo} updates", disable=not progress)
-    if progress:  # the bar moves once per evaluation: say so, and that the first one also compiles
+    done = state.update if state else 0
+    if progress and done >= config.updates:
+        bar.write(f"{out}: the run is finished ({config.updates} updates): nothing to train")
+    elif progress:  # the bar moves once per evaluation: say so, and that the first one also compiles
+        if done:
+            bar.write(f"resuming at update {done} of {config.updates}")
         bar.write(f"training {config.algo} on {selected} pairs for {config.updates} updates, "
-                  + (f"evaluating every {config.eval_every} on {config.eval_episodes} episodes" if env_id
-                     else "without evaluation (no environment known)"))
-        bar.set_postfix_str(f"compiling, then {min(config.eval_every, config.updates)} updates to the first "
-                            "evaluation")
+                  + (f"evaluating every {config.eval_every} on {plural(config.eval_episodes, 'episode')}"
+                     if env_id else "without evaluation (no environment known)"))
+        stretch = min(config.eval_every - done % config.eval_every, config.updates - done)
+        bar.set_postfix_str(f"compiling, then {stretch} updates to the next evaluation")
 
     def on_eval(update: int, policy, losses: dict[str, float], snapshot: TrainState) -> None:
         row = {"update": str(update), "selected": str(selected), **{k: repr(v) for k, v in losses.items()}}

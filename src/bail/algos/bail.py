@@ -235,7 +235,7 @@ def _selecting(name: str, label: str, reads: tuple[str, ...], envelope: bool) ->
                               f"of {config.bc.batch_size} (bc.batch_size): a smaller minibatch, or more data")
         return select_pairs(batch, name, config.selection, seed=config.seed, progress=progress)
     return register(Algorithm(name, label, TABLES, imitation_program, Policy, reads=(*reads, "bc"),
-                              select=select_for, envelope=envelope))
+                              select=select_for, envelope=envelope, select_reads=(*reads, "bc.batch_size")))
 
 
 _selecting("bail", "BAIL", ("selection.fraction", *RETURNS, "selection.envelope"), envelope=True)

@@ -56,4 +56,4 @@ def _select(config, batch: Batch, progress: bool = False) -> Selection:
 
 
 register(Algorithm("pbc", "%BC", (("pbc", PBCConfig), ("bc", BCConfig)), imitation_program, Policy,
-                   select=_select))
+                   select=_select, select_reads=("pbc", "bc.batch_size")))

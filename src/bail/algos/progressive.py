@@ -179,7 +179,7 @@ def _progressive_on_batch(config, batch, act_low: np.ndarray, act_high: np.ndarr
 register(Algorithm(
     "progressive", "Progressive BAIL",
     (("selection", SelectionConfig), ("bc", BCConfig), ("progressive", ProgressiveConfig)),
-    _progressive_on_batch, Policy, cost=5.0,
+    _progressive_on_batch, Policy, cost=5.0, episodes=True,
     reads=("selection.fraction", "selection.augment", "selection.gamma", "selection.horizon",
            *(f"selection.envelope.{k}" for k in ("hidden", "K", "lr", "weight_decay", "out_scale",
                                                  "normalize_states")),

@@ -85,6 +85,10 @@ class Algorithm:
         select: ``select(config, batch, progress) -> Selection``: the pairs it imitates, saved by
             the run and written by ``bail select``; None: it trains on the whole batch
         envelope: whether ``select`` fits an upper envelope (envelope.json and envelope.png)
+        select_reads: the dotted paths (tables or fields) that ``select`` reads, the settings of
+            ``bail select --algo NAME``; None: every setting the algorithm reads
+        episodes: whether it computes returns over the batch's episodes, so that a batch of the
+            pairs ``bail select`` kept (not episodes) is refused; None: whether it selects
         horizon: ``horizon(config) -> str | None``: what in a run of ``config`` spans its total
             ``updates`` (a schedule over the run), in words, or None when nothing does. A run
             with a horizon cannot be extended by ``--resume --updates N`` to the run started with
@@ -100,11 +104,15 @@ class Algorithm:
     cost: float = 1.0
     select: Callable[..., Any] | None = None
     envelope: bool = False
+    select_reads: tuple[str, ...] | None = None
+    episodes: bool | None = None
     horizon: Callable[[Any], str | None] | None = None
     config: type = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "config", _config_class(self))
+        if self.episodes is None:
+            object.__setattr__(self, "episodes", self.select is not None)
         settable = {f.path for f in config_fields(self.config)}
         for path in self.reads or ():
             if not any(p == path or p.startswith(path + ".") for p in settable):
@@ -118,6 +126,14 @@ class Algorithm:
         """What in a run of ``config`` spans its total updates (see ``horizon``), or None: a run
         of ``config`` extended to N updates then equals the run started with N."""
         return None if self.horizon is None else self.horizon(config)
+
+    def selects_with(self, path: str) -> bool:
+        """Whether ``select`` reads the dotted setting ``path`` (a run field, or one of its tables')."""
+        if self.select is None:
+            return False
+        if self.select_reads is None or path.split(".")[0] in RUN_KEYS:
+            return self.reads_path(path)
+        return any(path == r or path.startswith(r + ".") or r.startswith(path + ".") for r in self.select_reads)
 
     def reads_path(self, path: str) -> bool:
         """Whether the dotted setting ``path`` (a run field, or a field or table of its tables) is read."""

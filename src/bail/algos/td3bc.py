@@ -204,4 +204,5 @@ def _bail_selection(config, batch, progress: bool = False):
 register(Algorithm("td3bc", "TD3+BC", (("td3bc", TD3BCConfig),), _td3bc, Policy, cost=7.6))
 register(Algorithm("bail-td3bc", "BAIL + TD3+BC critic", (("selection", SelectionConfig), ("td3bc", TD3BCConfig)),
                    _td3bc, Policy, cost=7.6, select=_bail_selection, envelope=True,
-                   reads=("selection.fraction", *RETURNS, "selection.envelope", "td3bc")))
+                   reads=("selection.fraction", *RETURNS, "selection.envelope", "td3bc"),
+                   select_reads=("selection.fraction", *RETURNS, "selection.envelope")))

@@ -7,6 +7,7 @@ HDF5 attributes or JSON. Writes are atomic (temporary file in the same directory
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
 from collections.abc import Callable
@@ -20,7 +21,7 @@ from bail.data.batch import KEYS, Batch
 from bail.data.minari_io import MINARI_PREFIX, read_minari
 from bail.data.validate import validate_batch
 from bail.errors import ConfigError, DatasetError
-from bail.files import atomic_write, json_default, one_line
+from bail.files import atomic_write, check_writable, json_default, one_line
 from bail.memory import aligned_empty
 
 HDF5_SUFFIXES = (".h5", ".hdf5")
@@ -39,10 +40,47 @@ def load_batch(source: str | Path) -> Batch:
 
         return validate_batch(read_minari(source[len(MINARI_PREFIX):]), source=source)
     path = Path(source)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory; a batch is a file (.h5, .hdf5 or .npz) or minari:<id>")
     reader = _by_suffix(path, {HDF5_SUFFIXES: _read_hdf5, (".npz",): _read_npz})
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
     return validate_batch(reader(path), source=str(path))
+
+
+def batch_header(source: str | Path) -> tuple[dict[str, Any], int | None, int | None]:
+    """A batch's attributes and the widths of its observations and actions (None where an array is
+    missing or not 2-d), read without loading its arrays, so that a sweep checks its batches
+    against their envs before its first cell. A Minari dataset, or a file this cannot read, is
+    loaded with ``load_batch`` (which names any problem)."""
+    path = Path(source)
+    try:
+        if path.suffix.lower() in HDF5_SUFFIXES:
+            with h5py.File(path, "r") as f:
+                attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
+                shapes: list[tuple[int, ...]] = [f[k].shape if isinstance(f.get(k), h5py.Dataset) else ()
+                                                 for k in ("observations", "actions")]
+        elif path.suffix.lower() == ".npz":
+            with zipfile.ZipFile(path) as z:
+                shapes = [_npy_shape(z, k) for k in ("observations", "actions")]
+                attrs = {} if NPZ_ATTRS_KEY + ".npy" not in z.namelist() else _npz_attrs(
+                    path, np.load(io.BytesIO(z.read(NPZ_ATTRS_KEY + ".npy")), allow_pickle=False))
+        else:
+            raise ValueError("not a batch file")
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, zipfile.BadZipFile):
+        batch = load_batch(source)
+        return batch.attrs, batch.observations.shape[1], batch.actions.shape[1]
+    obs, act = (int(s[1]) if len(s) == 2 else None for s in shapes)
+    return attrs, obs, act
+
+
+def _npy_shape(archive: zipfile.ZipFile, key: str) -> tuple[int, ...]:
+    if key + ".npy" not in archive.namelist():
+        return ()
+    with archive.open(key + ".npy") as f:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        return tuple(read(f)[0])
 
 
 def save_batch(batch: Batch, path: str | Path, compression: str | None = "gzip",
@@ -70,6 +108,20 @@ def save_batch(batch: Batch, path: str | Path, compression: str | None = "gzip",
     except TypeError as e:
         raise DatasetError(f"{path}: metadata is not JSON-serialisable ({one_line(e)})") from e
     atomic_write(path, lambda tmp: writer(batch, attrs, tmp, compression, extra), error=DatasetError)
+
+
+def check_new_dataset(path: str | Path, overwrite: bool = False, source: str | Path | None = None) -> None:
+    """Raise, before any work, unless ``save_batch`` can write a new batch file at ``path``: a
+    known format, a writable place, no file there unless ``overwrite`` (DatasetError), and never
+    the batch ``source`` it is made from, even with ``overwrite``. Returns nothing."""
+    path = Path(path)
+    _by_suffix(path, {HDF5_SUFFIXES: _write_hdf5, (".npz",): _write_npz})
+    check_writable(path)
+    if source is not None and path.exists() and not str(source).startswith(MINARI_PREFIX) and Path(
+            source).exists() and path.samefile(source):
+        raise DatasetError(f"{path}: is the input batch; write the output to another file")
+    if path.exists() and not overwrite:
+        raise DatasetError(f"{path}: already exists; choose another --out or pass --overwrite to replace it")
 
 
 def _by_suffix(path: Path, table: dict[tuple[str, ...], Callable]) -> Callable:

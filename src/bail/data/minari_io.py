@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import shutil
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -123,6 +124,25 @@ def _float32_box(space: Any) -> Any:
     return Box(space.low.astype(np.float32), space.high.astype(np.float32), space.shape, np.float32)
 
 
+def check_new_minari(dataset_id: str, overwrite: bool = False) -> Path:
+    """The local storage path of a new Minari dataset ``dataset_id``; DatasetError, before any
+    work, for a malformed id, or for an existing one unless ``overwrite``."""
+    import minari
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    where = MINARI_PREFIX + dataset_id
+    try:
+        parse_dataset_id(dataset_id)
+    except (ValueError, TypeError):  # TypeError: a valid name without "-v<version>"
+        raise DatasetError(f"{where}: malformed Minari id (expected "
+                           "[namespace/]name-v<version>, e.g. bail/hopper-medium-v0)") from None
+    path = Path(minari.storage.get_dataset_path(dataset_id))
+    if path.exists() and not overwrite:
+        raise DatasetError(f"{where}: already exists in local Minari storage ({path}); "
+                           "pass --overwrite to replace it")
+    return path
+
+
 def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None, overwrite: bool = False,
                   author: str | None = None, step_infos: dict[str, np.ndarray] | None = None) -> None:
     """Write ``batch`` as a new local Minari dataset ``dataset_id``; returns nothing.
@@ -150,18 +170,9 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None, over
     import gymnasium as gym
     import minari
     from minari.data_collector.episode_buffer import EpisodeBuffer
-    from minari.dataset.minari_dataset import parse_dataset_id
 
     where = MINARI_PREFIX + dataset_id
-    try:
-        parse_dataset_id(dataset_id)
-    except (ValueError, TypeError):  # TypeError: a valid name without "-v<version>"
-        raise DatasetError(f"{where}: malformed Minari id (expected "
-                           "[namespace/]name-v<version>, e.g. bail/hopper-medium-v0)") from None
-    path = minari.storage.get_dataset_path(dataset_id)
-    if path.exists() and not overwrite:
-        raise DatasetError(f"{where}: already exists in local Minari storage ({path}); "
-                           "pass --overwrite to replace it")
+    path = check_new_minari(dataset_id, overwrite)
 
     env = _make_env(env_id, batch.env_id)
     try:

@@ -11,6 +11,7 @@ import fcntl
 import json
 import multiprocessing
 import os
+import warnings
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -21,7 +22,8 @@ from typing import Any
 
 from bail.algos.registry import algorithm
 from bail.errors import BailError, ConfigError, WriteError
-from bail.files import check_writable, json_default, one_line, write_json
+from bail.files import check_writable, json_default, one_line, plural, write_json
+from bail.host import cores
 from bail.sweep.grid import CollectCell, Sweep, TrainCell
 from bail.sweep.worker import batch_info, batch_info_path, pin_to_core, run_cell
 
@@ -266,6 +268,26 @@ def _check_extensions(cells: tuple[TrainCell, ...]) -> None:
                               "cell afresh")
 
 
+def _check_batches(sweep: Sweep) -> None:
+    """ConfigError for the first existing batch whose observations or actions do not fit the env
+    its cells evaluate in (a collected batch fits by construction)."""
+    from bail.data.io import batch_header
+    from bail.envs import env_spaces
+
+    collected = {c.batch for c in sweep.collect}
+    for name, dataset in sweep.batch_sources.items():
+        envs = {t.config.env_id for t in sweep.train if t.batch == name and t.config.env_id is not None}
+        if name in collected or not envs:
+            continue
+        _, obs, act = batch_header(dataset)
+        for env_id in sorted(envs):
+            obs_dim, low, _ = env_spaces(env_id)
+            for what, have, want in (("observations", obs, obs_dim), ("actions", act, len(low))):
+                if have is not None and have != want:
+                    raise ConfigError(f"batch {name} ({dataset}): {have}-dim {what}, but {env_id}, which its "
+                                      f"cells evaluate in, has {want}-dim {what}")
+
+
 def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: int = 1,
               address: str | None = None, log: Callable[[str], None] = print) -> SweepSummary:
     """Run every unfinished cell of ``sweep`` under ``out``; returns what ran, was skipped or failed.
@@ -277,10 +299,14 @@ def run_sweep(sweep: Sweep, out: str | Path, backend: str = "local", workers: in
         raise ConfigError(f"unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
     if workers < 1:
         raise ConfigError("--workers must be positive")
+    if backend == "local" and workers > cores():
+        warnings.warn(f"--workers {workers} on {plural(cores(), 'core')}: workers share cores (each is pinned to "
+                      "one), so cells run slower and their wall times mean less", stacklevel=2)
     out = Path(out)
     check_writable(out, directory=True)
     _new_spec(sweep, out)  # a different sweep fails here, before any batch is read
     _check_extensions(sweep.train)
+    _check_batches(sweep)
     collected = {c.batch: c for c in sweep.collect}
     # Read every existing batch before writing anything: a missing or malformed one leaves no
     # sweep directory behind.
@@ -309,7 +335,7 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     ready.sort(key=schedule)
     waiting = [t for t in todo_train if t.needs in missing]
     total = len(ready) + len(waiting)
-    log(f"sweep {sweep.name}: {total} cells to run, {skipped} already finished ({backend} backend)")
+    log(f"sweep {sweep.name}: {plural(total, 'cell')} to run, {skipped} already finished ({backend} backend)")
     if total == 0:
         return SweepSummary(0, skipped, [])
 
