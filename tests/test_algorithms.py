@@ -1,6 +1,7 @@
 """The conformance test every registered algorithm passes (bail.algos.registry), through the
 public entry points: it trains, exports, saves and reloads its policy, `bail evaluate` replays its
-last evaluation, an interrupted run resumes to the same bits, the same seed gives the same bits, a
+last evaluation, `bail evaluate --snapshot` replays an interrupted run's last evaluation from its
+saved state, an interrupted run resumes to the same bits, the same seed gives the same bits, a
 finished run extended by `--resume --updates N` gives the bits of the run started with N or is
 refused in one line (as its registration's ``horizon`` says), a bad or foreign setting is one line and exit 2, and `bail train --help` lists its settings with
 their defaults. An algorithm added to the registry is tested here without a line of this file
@@ -69,6 +70,11 @@ def test_trains_resumes_and_replays_bit_for_bit(name, tiny_h5, tmp_path, capsys,
     assert not (killed / "policy.safetensors").exists()
     monkeypatch.setattr(bail.train, "evaluate", real)
     capsys.readouterr()
+    # the state it saved at its first evaluation is the policy that evaluation saw
+    first = dict(zip(rows[0].split(","), rows[1].split(",")))
+    out = run_ok(["evaluate", "--policy", str(killed), "--snapshot"], capsys)
+    assert (f"return {float(first['return_mean']):.1f} ± {float(first['return_std']):.1f} over 2 episodes" in out
+            and "(the state saved after 20 updates)" in out)
     run_ok(["train", "--resume", "--out", str(killed), "--quiet"], capsys)
     assert same_bits(ref, killed)
     # a finished run of 20 updates extended to 40: the reference's bits, or refused as its

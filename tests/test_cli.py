@@ -267,3 +267,55 @@ def test_tensorboard_logs_what_metrics_csv_holds(tiny_h5, tmp_path, capsys):
     assert [(t, s) for t, s, _ in got] == [(t, s) for t, s, _ in expected]
     np.testing.assert_allclose([v for *_, v in got], [v for *_, v in expected], rtol=1e-6)  # stored as float32
     assert {"return_mean", "bc_loss", "selected"} <= {tag for tag, _, _ in scalars}
+
+
+def read_wandb_history(run_file):
+    """Each history row ({key: value}, its step) of an offline W&B run file: LevelDB's log format
+    (32 KiB blocks of records with a 7-byte header: crc, length, type) after a 7-byte file header,
+    each record a wandb ``Record`` message."""
+    from wandb.proto import wandb_internal_pb2
+
+    data, pos, buf, rows = Path(run_file).read_bytes(), 7, b"", []
+    while pos + 7 <= len(data):
+        if 32768 - pos % 32768 < 7:  # a block's tail too short for a header is padding
+            pos += 32768 - pos % 32768
+            continue
+        length, kind = int.from_bytes(data[pos + 4:pos + 6], "little"), data[pos + 6]
+        if length == 0 and kind == 0:
+            break
+        buf, pos = buf + data[pos + 7:pos + 7 + length], pos + 7 + length
+        if kind in (1, 4):  # a full record, or the last piece of one
+            record = wandb_internal_pb2.Record.FromString(buf)
+            buf = b""
+            if record.WhichOneof("record_type") == "history":
+                items = {i.key or ".".join(i.nested_key): json.loads(i.value_json) for i in record.history.item}
+                rows.append(({k: v for k, v in items.items() if not k.startswith("_")}, record.history.step.num))
+    return rows
+
+
+def test_wandb_logs_what_metrics_csv_holds_offline_by_default(tiny_h5, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("WANDB_DIR", str(tmp_path))
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    run = tmp_path / "run"
+    run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--out", str(run), "--wandb", "bail-test", *FAST],
+           capsys)
+    files = list(tmp_path.glob("wandb/offline-run-*/run-*.wandb"))  # offline: nothing sent
+    assert len(files) == 1
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    expected = [({k: float(v) for k, v in r.items() if k != "update" and v != ""}, int(r["update"])) for r in rows]
+    got = read_wandb_history(files[0])
+    assert [step for _, step in got] == [step for _, step in expected]
+    for (values, _), (want, _) in zip(got, expected):
+        assert values.keys() == want.keys() and all(values[k] == pytest.approx(want[k]) for k in want)
+
+
+def test_a_logger_that_is_not_installed_is_refused_before_any_work(tiny_h5, tmp_path, capsys, monkeypatch):
+    import importlib.util
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))
+    err = run_user_error(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--out", str(tmp_path / "r"),
+                          "--wandb", "p", *FAST], capsys)
+    assert "--wandb needs wandb: pip install 'bail[wandb]'" in err and not (tmp_path / "r").exists()

@@ -217,3 +217,26 @@ def test_more_workers_than_cores_is_warned(tmp_path):
         warnings.simplefilter("always")
         run_sweep(sweep_from_spec(spec, tmp_path / "o"), tmp_path / "o", workers=cores() + 1, log=lambda _: None)
     assert any(f"--workers {cores() + 1} on " in str(w.message) for w in caught)
+
+
+def test_an_unfinished_run_offers_its_snapshot(tiny_h5, tmp_path, capsys, monkeypatch):
+    run = tmp_path / "r"
+    real, calls = bail.train.evaluate, []
+
+    def evaluate_then_die(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+    with monkeypatch.context() as m:
+        m.setattr(bail.train, "evaluate", evaluate_then_die)
+        assert main(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--bc.hidden", "16", "--updates", "40",
+                     "--eval-every", "20", "--episodes", "1", "--quiet", "--out", str(run)]) == 130
+    capsys.readouterr()
+    err = run_user_error(["evaluate", "--policy", str(run)], capsys)
+    assert f"bail train --resume --out {run}, or evaluate the state it saved then with: bail evaluate --policy " \
+           f"{run} --snapshot" in err
+    assert "give the run directory" in run_user_error(
+        ["evaluate", "--policy", str(run / "state.safetensors"), "--snapshot"], capsys)
+    (run / "state.safetensors").unlink()
+    assert "has not reached its first" in run_user_error(["evaluate", "--policy", str(run), "--snapshot"], capsys)

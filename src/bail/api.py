@@ -15,7 +15,7 @@ from bail.train import RunResult, train
 
 def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | Path | None = None,
         env: str | None = None, seed: int = 0, progress: bool = True, resume: bool = False,
-        tensorboard: str | Path | None = None, **settings: Any) -> RunResult:
+        tensorboard: str | Path | None = None, wandb: str | None = None, **settings: Any) -> RunResult:
     """Train ``algo`` on ``data`` and return the :class:`bail.train.RunResult`, whose ``policy``
     maps a batch of observations (k, obs_dim) to actions and whose ``metrics`` are the
     evaluations (empty returns when no env is known).
@@ -28,8 +28,9 @@ def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | P
     as ``bail train --config`` checks them. The run directory ``out`` (default: a new temporary
     directory, named on stderr and in ``result.out``; remove it when done) holds what ``bail
     train`` writes; ``resume`` continues it; ``tensorboard`` also logs the evaluations to that
-    TensorBoard directory; ``progress`` shows the fit's and the training's progress bars.
-    ``result.metrics`` holds numbers (None where the run did not evaluate).
+    TensorBoard directory, ``wandb`` to that Weights & Biases project (offline by default);
+    ``progress`` shows the fit's and the training's progress bars. ``result.metrics`` holds
+    numbers (None where the run did not evaluate).
     """
     if isinstance(data, Batch):
         batch, dataset = data, None
@@ -44,4 +45,4 @@ def fit(data: Batch | str | Path | None = None, algo: str = "bail", out: str | P
         out = tempfile.mkdtemp(prefix=f"bail-{algo}-")
         print(f"bail.fit: run directory {out}, a new temporary directory that stays until removed (pass out= to "
               "choose it)", file=sys.stderr)
-    return train(config, out, progress=progress, resume=resume, batch=batch, tensorboard=tensorboard)
+    return train(config, out, progress=progress, resume=resume, batch=batch, tensorboard=tensorboard, wandb=wandb)

@@ -226,7 +226,8 @@ def cmd_train(args) -> None:
         return f"nothing was saved yet; start again with: {_command(args.argv)}"
     args.on_interrupt = where_to_continue
     tic = time.perf_counter()
-    result = train(config, out, progress=not args.quiet, resume=args.resume, tensorboard=args.tensorboard)
+    result = train(config, out, progress=not args.quiet, resume=args.resume, tensorboard=args.tensorboard,
+                   wandb=args.wandb)
     print(f"run directory: {result.out} ({time.perf_counter() - tic:.0f} s)")
     from bail.algos.registry import algorithm
 
@@ -332,11 +333,17 @@ def cmd_evaluate(args) -> None:
     from bail.evaluate import evaluate
     from bail.nets import load_tensors
     from bail.seeds import evaluation_seed
-    from bail.train import load_policy
+    from bail.train import load_policy, snapshot_policy
 
     path = Path(args.policy)
-    policy = load_policy(path)
-    ckpt = path / "policy.safetensors" if path.is_dir() else path
+    if args.snapshot:
+        if not path.is_dir():
+            raise ConfigError(f"{path}: --snapshot evaluates a run directory's saved state; give the run directory")
+        policy, update = snapshot_policy(path)
+        ckpt, what = path / "state.safetensors", f" (the state saved after {update} updates)"
+    else:
+        policy, what = load_policy(path), ""
+        ckpt = path / "policy.safetensors" if path.is_dir() else path
     run: dict = {}  # the run's config.json, when the policy is in a run directory
     if (ckpt.parent / "config.json").is_file():
         try:
@@ -361,7 +368,8 @@ def cmd_evaluate(args) -> None:
     norm = "" if res.normalized_mean is None else (
         f"; normalised {res.normalized_mean:.1f} ± {res.normalized_std:.1f} (approx. on v5)")
     seeds = f"seed {seed}" if episodes == 1 else f"seeds {seed}-{seed + episodes - 1}"
-    print(f"{env_id}: return {res.mean:.1f} ± {res.std:.1f} over {plural(episodes, 'episode')} ({seeds}){norm}")
+    print(f"{env_id}: return {res.mean:.1f} ± {res.std:.1f} over {plural(episodes, 'episode')} ({seeds}){norm}"
+          + what)
 
 
 def cmd_collect(args) -> None:
@@ -581,6 +589,9 @@ def _train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--tensorboard", metavar="DIR", help="also log every evaluation (returns, normalised "
                    "scores, losses, pairs) as TensorBoard scalars in DIR; needs bail[tensorboard] (default: none)")
+    p.add_argument("--wandb", metavar="PROJECT", help="also log every evaluation to the Weights & Biases project "
+                   "PROJECT, offline unless WANDB_MODE says otherwise (written under WANDB_DIR, default ./wandb; "
+                   "`wandb sync` uploads); needs bail[wandb] (default: none)")
     add_config_options(
         p, [a.config for a in algorithms()], short=TRAIN_SHORT,
         types={"updates": _positive, "eval_every": _positive, "eval_episodes": _positive, **SELECTION_TYPES},
@@ -634,6 +645,8 @@ def _evaluate_options(p: argparse.ArgumentParser) -> None:
                    "else 10)")
     p.add_argument("--seed", type=int, help="episode i resets its environment with seed SEED + i (default: the "
                    "run's evaluation seed, so that the run's last evaluation is replayed; else 0)")
+    p.add_argument("--snapshot", action="store_true", help="evaluate the training state an unfinished run saved "
+                   "at its last evaluation (state.safetensors) instead of its final policy")
     p.set_defaults(func=cmd_evaluate)
 
 

@@ -53,7 +53,7 @@ from bail.errors import BailError, CheckpointError, ConfigError, WriteError
 from bail.evaluate import evaluate
 from bail.files import check_writable, one_line, plural, write_json, write_text
 from bail.host import host
-from bail.loggers import TensorBoardLogger
+from bail.loggers import TensorBoardLogger, WandbLogger, check_available
 from bail.loop import TrainState, run_program
 from bail.memory import release_freed_memory
 from bail.nets import load_tensors, save_tensors
@@ -156,8 +156,10 @@ def load_policy(path: str | Path):
             done = [r["update"] for r in _read_rows(path / "metrics.csv")] if (
                 path / "metrics.csv").exists() else []
             where = f"after {done[-1]} updates" if done else "before its first evaluation"
+            snapshot = (f", or evaluate the state it saved then with: bail evaluate --policy {path} --snapshot"
+                        if (path / "state.safetensors").exists() else "")
             raise CheckpointError(f"{path}: the run stopped {where} and has no final policy yet; finish it with: "
-                                  f"bail train --resume --out {path}")
+                                  f"bail train --resume --out {path}{snapshot}")
         path = path / "policy.safetensors"
     _, meta = load_tensors(path)
     name = meta.get("algo") or ("bcq" if meta.get("policy") == "bcq" else "bc")
@@ -198,14 +200,15 @@ def prepare_batch(dataset: str | None, env_id: str | None, clip_actions: bool = 
 
 
 def train(config: TrainConfig | None, out: str | Path, progress: bool = True, resume: bool = False,
-          batch: Batch | None = None, tensorboard: str | Path | None = None) -> RunResult:
+          batch: Batch | None = None, tensorboard: str | Path | None = None, wandb: str | None = None) -> RunResult:
     """Run ``config.algo`` on the dataset and write the run directory ``out``; returns the
     RunResult (metrics rows, number of pairs learned from, the trained policy).
 
     ``batch`` trains on a Batch in memory instead of ``config.dataset`` (which must then be None);
     the run directory records it as an in-memory batch, and resuming such a run needs the same
     batch passed again (its digests are checked). ``tensorboard`` also logs every evaluation to
-    that TensorBoard directory (:class:`bail.loggers.TensorBoardLogger`).
+    that TensorBoard directory (:class:`bail.loggers.TensorBoardLogger`), ``wandb`` to that
+    Weights & Biases project, offline by default (:class:`bail.loggers.WandbLogger`).
 
     Evaluates every ``eval_every`` updates when an environment is known; otherwise the run
     trains and saves the policy and reports that evaluation was skipped. With ``resume`` the
@@ -216,6 +219,9 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     """
     out = Path(out)
     check_writable(out, directory=True)
+    for module, wanted in (("tensorboardX", tensorboard), ("wandb", wandb)):
+        if wanted is not None:
+            check_available(module)
     if config is not None and type(config) is TrainConfig:  # the run fields only: the algorithm's default tables
         config = configure((asdict(config), "config"))
     stored = None
@@ -289,13 +295,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     state, metrics, timings = None, [], []
     spent = time.perf_counter() - start if saved_seconds is None else saved_seconds
     if resume and (out / "state.safetensors").exists():
-        tensors, meta = load_tensors(out / "state.safetensors")
-        if meta.get("data_sha256") != digest:
-            raise CheckpointError(f"{out}: the dataset or code gives other training data than the saved run had")
-        try:
-            state = TrainState.from_tensors(tensors)
-        except KeyError as e:
-            raise CheckpointError(f"{out / 'state.safetensors'}: missing tensor {e}") from None
+        state = _saved_state(out, digest)
         metrics = _read_rows(out / "metrics.csv", state.update)
         timings = _read_rows(out / "timings.csv", state.update)
         if len(metrics) != -(-state.update // config.eval_every):
@@ -313,7 +313,11 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         _extend_run(out, config)
     # wall_time_s continues from the saved seconds: time lost to an interruption is not counted.
     clock_zero = time.perf_counter() - spent
-    logger = None if tensorboard is None else TensorBoardLogger(Path(tensorboard) / out.name)  # one per run
+    loggers: list[TensorBoardLogger | WandbLogger] = []
+    if tensorboard is not None:
+        loggers.append(TensorBoardLogger(Path(tensorboard) / out.name))  # one per run
+    if wandb is not None:
+        loggers.append(WandbLogger(wandb, out, spec.stored(config)))
     bar = tqdm(total=config.updates, initial=state.update if state else 0,
                desc=f"{config.algo} updates", disable=not progress)
     done = state.update if state else 0
@@ -338,7 +342,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         else:
             bar.set_postfix({k: f"{v:.3g}" for k, v in losses.items()})
         metrics.append({k: row.get(k, "") for k in metric_fields})
-        if logger is not None:
+        for logger in loggers:
             logger.log(metrics[-1], update)
         timings.append({"update": update, "wall_time_s": f"{time.perf_counter() - clock_zero:.2f}"})
         write_text(out / "metrics.csv", _csv(metrics, metric_fields))
@@ -350,11 +354,45 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         policy = run_program(program, config.updates, config.eval_every, config.seed, on_eval, state)
     finally:
         bar.close()
-        if logger is not None:
+        for logger in loggers:
             logger.close()
     policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
                                              "bail_version": bail.__version__})
     return RunResult(out, config, [_numbers(row) for row in metrics], selected, policy)
+
+
+def _saved_state(out: Path, digest: str) -> TrainState:
+    """The training state ``out`` saved at its last evaluation; CheckpointError when it was
+    reached on other training data (digest) or is damaged."""
+    tensors, meta = load_tensors(out / "state.safetensors")
+    if meta.get("data_sha256") != digest:
+        raise CheckpointError(f"{out}: the dataset or code gives other training data than the saved run had")
+    try:
+        return TrainState.from_tensors(tensors)
+    except KeyError as e:
+        raise CheckpointError(f"{out / 'state.safetensors'}: missing tensor {e}") from None
+
+
+def snapshot_policy(out: str | Path) -> tuple[Any, int]:
+    """The policy of the training state a run saved at its last evaluation (``state.safetensors``)
+    and the update it saved it at: for a run that has not finished, whose final policy does not
+    exist yet. The program is rebuilt from the run's dataset and saved selection, so nothing is
+    fitted or trained. CheckpointError when the run saved no state yet or trained on a batch in
+    memory (which is not at hand again)."""
+    out = Path(out)
+    config = read_config(out)
+    if not (out / "state.safetensors").exists():
+        raise CheckpointError(f"{out}: no state.safetensors: a run saves its state at each evaluation, and this one "
+                              "has not reached its first")
+    if _recorded_dataset(out) == IN_MEMORY:
+        raise CheckpointError(f"{out}: the run trained on a batch in memory, which its snapshot's program needs")
+    spec = algorithm(config.algo)
+    if spec.select is not None and not (out / "selection.safetensors").exists():
+        raise CheckpointError(f"{out}: a state without the selection.safetensors it was trained on")
+    batch, _, low, high = prepare_batch(config.dataset, config.env_id, config.clip_actions)
+    program, _, _ = _program(spec, config, batch, low, high, False, out, True, time.perf_counter(), "")
+    state = _saved_state(out, _data_digest(program.data))
+    return run_program(program, state.update, config.eval_every, config.seed, None, state), state.update
 
 
 def evaluations_without_state(out: Path) -> int:
