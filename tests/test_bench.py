@@ -96,3 +96,12 @@ def test_summarize_runs_takes_a_run_without_an_environment(tmp_path):
         "20", "--quiet", "--out", tmp_path / "runs" / "bc-s0", cwd=tmp_path)
     out = run(sys.executable, ROOT / "examples" / "summarize_runs.py", tmp_path / "runs")
     assert "bc-s0" in out and "return —" in out
+
+
+def test_the_seeds_benchmark_and_the_device_script_run(tiny, tmp_path):
+    out = run(sys.executable, ROOT / "bench" / "seeds.py", "--dataset", tiny, "--updates", "5", "--sizes", "1", "2",
+              cwd=tmp_path)
+    assert all(f"| {name} | 2 |" in out for name in ("bc", "bail", "td3bc", "iql", "bcq"))
+    out = run("bash", ROOT / "bench" / "device.sh", cwd=tmp_path, env={**ENV, "SMOKE": "1"})
+    assert "| iql | 2 |" in out and "BC updates/s" in out
+

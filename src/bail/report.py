@@ -526,11 +526,12 @@ def setting_labels(runs: Sequence[tuple[Path, dict]], name: Callable[[str], str]
 
 
 def plot_runs(run_dirs: list[str | Path], path: str | Path, normalised: bool = False) -> Path:
-    """``bail plot``: the learning curves of run directories, one panel per batch. Runs that differ
-    only in their seed are drawn together as their mean ± std over seeds; any other run as its own
-    curve, named by its directory. ``normalised`` draws D4RL-normalised scores. Returns the PNG's
-    path; raises ConfigError for a directory that is not a run or has no evaluation yet, and with
-    ``normalised`` for an environment without reference scores."""
+    """``bail plot``: the learning curves of run directories, one panel per batch and a curve, in
+    a colour of its own, per setting: runs that differ only in their seed are drawn together as
+    their mean ± std over seeds, each curve named by :func:`setting_labels` (a lone run also by
+    its directory). ``normalised`` draws D4RL-normalised scores. Returns the PNG's path; raises
+    ConfigError for a directory that is not a run or has no evaluation yet, for a seed given twice,
+    and with ``normalised`` for an environment without reference scores."""
     read = []
     for d in map(Path, run_dirs):
         config, updates, returns = read_evaluations(d)

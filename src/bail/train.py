@@ -15,14 +15,14 @@ of the batch and settings they were selected from) and, where the selection fits
 Stopping and resuming: every file is written atomically, in the order config.json → envelope files
 → selection → per evaluation metrics, timings, state → policy, and ``--resume`` continues from the
 files a stopped run (killed, or failed to write: disk full) left. Killed while loading its
-dataset, a run has saved nothing but its empty directory: ``bail train --resume`` then starts
-it, saying so (``train(resume=True)`` says to start it without ``resume``). Killed during the envelope fit, it
-fits again; later, it reuses the saved selection and continues from the last saved state, so it
-ends with the metrics and parameters of an uninterrupted run. A start that fails on its inputs
-during the selection (too few rows, a bad option) removes the config.json it wrote: a failed start
-leaves no run directory. On resuming, ``timings.csv`` continues from the seconds saved with the
-last state (or with the selection); the time an interruption lost (work after the last save,
-reloading) is not counted.
+dataset, a run has saved nothing but its empty directory: ``bail train --resume`` then starts it,
+saying so (``train(resume=True)`` says to start it without ``resume``). Killed during the envelope
+fit, it fits again; later, it reuses the saved selection and continues from the last saved state,
+so it ends with the metrics and parameters of an uninterrupted run. A start that fails on its
+inputs during the selection (too few rows, a bad option) removes the config.json it wrote: a
+failed start leaves no run directory. On resuming, ``timings.csv`` continues from the seconds
+saved with the last state (or with the selection); the time an interruption lost (work after the
+last save, reloading) is not counted.
 """
 
 from __future__ import annotations
