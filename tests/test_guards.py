@@ -3,6 +3,7 @@ refused in one line before any work; figures and reports keep every setting apar
 what happened. Each test runs the command that showed the problem."""
 
 import json
+import shutil
 import warnings
 
 import numpy as np
@@ -14,7 +15,7 @@ import bail.report
 import bail.train
 from bail.cli import build_parser, main
 from bail.data import save_batch
-from bail.errors import ConfigError
+from bail.errors import ConfigError, DatasetError
 from bail.host import cores
 from bail.report import plot_runs, report_runs
 from bail.sweep.grid import sweep_from_spec
@@ -25,12 +26,10 @@ FAST_FIT = ["--selection.envelope.hidden", "32", "--selection.envelope.max-updat
             "--selection.envelope.patience-updates", "20", "--selection.envelope.val-every", "20"]
 
 
-@pytest.fixture
-def no_work(monkeypatch):
-    """Loading a batch for training (the start of every fit) fails the test."""
-    def work(*args, **kwargs):
-        raise AssertionError("the command started its work")
-    monkeypatch.setattr(bail.train, "prepare_batch", work)
+def refuse_work(m):
+    """Within the monkeypatch context ``m``, loading a batch (where every command's work starts)
+    fails the test."""
+    m.setattr(bail.train, "prepare_batch", lambda *a, **k: pytest.fail("the command started its work"))
 
 
 def snapshot(directory):
@@ -42,7 +41,7 @@ def test_select_never_replaces_its_input_nor_an_existing_output_unasked(tiny_h5,
     save_batch(hopper_like_batch(seed=1), other)
     before = snapshot(tmp_path)
     with monkeypatch.context() as m:
-        m.setattr(bail.train, "prepare_batch", lambda *a, **k: pytest.fail("the command started its work"))
+        refuse_work(m)
         for extra in ([], ["--overwrite"]):
             err = run_user_error(["select", "--dataset", str(tiny_h5), "--out", str(tiny_h5), *extra], capsys)
             assert "is the input batch" in err
@@ -60,7 +59,7 @@ def test_select_to_an_existing_minari_id_is_refused_before_the_fit_and_overwrite
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     run_ok(["export", "--dataset", str(tiny_h5), "--minari", "bail/tiny-v0"], capsys)
     with monkeypatch.context() as m:
-        m.setattr(bail.train, "prepare_batch", lambda *a, **k: pytest.fail("the command started its work"))
+        refuse_work(m)
         err = run_user_error(["select", "--dataset", str(tiny_h5), "--minari", "bail/tiny-v0"], capsys)
     assert "already exists" in err and "--overwrite" in err
     run_ok(["select", "--dataset", str(tiny_h5), "--minari", "bail/tiny-v0", "--overwrite", "--quiet", *FAST_FIT],
@@ -68,7 +67,8 @@ def test_select_to_an_existing_minari_id_is_refused_before_the_fit_and_overwrite
     assert "by bail select" in run_ok(["info", "minari:bail/tiny-v0"], capsys)
 
 
-def test_plot_and_envelope_refuse_a_file_they_cannot_draw_before_any_work(tiny_h5, tmp_path, capsys, no_work):
+def test_plot_and_envelope_refuse_a_file_they_cannot_draw_before_any_work(tiny_h5, tmp_path, capsys, monkeypatch):
+    refuse_work(monkeypatch)
     err = run_user_error(["plot", str(tmp_path / "no-run"), "--out", str(tmp_path / "p.txt")], capsys)
     assert "p.txt: unknown figure format '.txt'" in err and ".png" in err
     err = run_user_error(["envelope", "--dataset", str(tiny_h5), "--out", str(tmp_path / "env.txt")], capsys)
@@ -157,8 +157,10 @@ def test_resume_says_where_it_starts_and_starts_a_run_that_saved_nothing(tiny_h5
     run = tmp_path / "r"
     argv = ["train", "--dataset", str(tiny_h5), "--algo", "bc", "--bc.hidden", "16", "--updates", "20",
             "--eval-every", "20", "--episodes", "1", "--out", str(run)]
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
     with monkeypatch.context() as m:  # killed while its dataset loads
-        m.setattr(bail.train, "prepare_batch", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+        m.setattr(bail.train, "prepare_batch", killed)
         assert main(argv) == 130
     assert run.is_dir() and not any(run.iterdir())
     capsys.readouterr()
@@ -207,13 +209,12 @@ def test_bail_fit_names_its_temporary_directory_even_when_quiet(tiny_h5, capsys)
     result = bail.fit(str(tiny_h5), algo="bc", updates=20, eval_every=20, eval_episodes=1, progress=False,
                       bc={"hidden": [16]})
     assert f"bail.fit: run directory {result.out}, a new temporary directory" in capsys.readouterr().err
-    import shutil
     shutil.rmtree(result.out)
 
 
 def test_more_workers_than_cores_is_warned(tmp_path):
     spec = {"name": "w", "algos": ["bc"], "batches": [{"env": "Hopper-v5", "dataset": str(tmp_path / "none.h5")}]}
-    with warnings.catch_warnings(record=True) as caught, pytest.raises(Exception, match="no such file"):
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(DatasetError, match="no such file"):
         warnings.simplefilter("always")
         run_sweep(sweep_from_spec(spec, tmp_path / "o"), tmp_path / "o", workers=cores() + 1, log=lambda _: None)
     assert any(f"--workers {cores() + 1} on " in str(w.message) for w in caught)
@@ -240,3 +241,13 @@ def test_an_unfinished_run_offers_its_snapshot(tiny_h5, tmp_path, capsys, monkey
         ["evaluate", "--policy", str(run / "state.safetensors"), "--snapshot"], capsys)
     (run / "state.safetensors").unlink()
     assert "has not reached its first" in run_user_error(["evaluate", "--policy", str(run), "--snapshot"], capsys)
+
+
+def test_a_sweep_of_one_cell_says_cell(tiny_h5, tmp_path, capsys):
+    toml = tmp_path / "s.toml"
+    toml.write_text(f'name = "s"\nalgos = ["bc"]\n[train]\nupdates = 20\neval_every = 20\neval_episodes = 1\n'
+                    f'bc = {{ hidden = [16] }}\n[[batches]]\nenv = "Hopper-v5"\ndataset = "{tiny_h5}"\nname = "b"\n')
+    out = run_ok(["sweep", "--config", str(toml), "--out", str(tmp_path / "o")], capsys)
+    assert "sweep s: 1 cell to run, 0 already finished" in out and "ran 1 cell, 0 were already finished" in out
+    out = run_ok(["sweep", "--config", str(toml), "--out", str(tmp_path / "o")], capsys)
+    assert "ran 0 cells, 1 was already finished" in out
