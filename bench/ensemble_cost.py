@@ -1,4 +1,4 @@
-"""Cost of an envelope ensemble (issue 13, item 2): N = 5 vmapped envelopes against N = 1.
+"""Cost of an envelope ensemble: N = 5 vmapped envelopes against N = 1.
 
     python bench/ensemble_cost.py [--m 200000] [--updates 4000]
 

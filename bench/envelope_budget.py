@@ -1,6 +1,6 @@
-"""The envelope fit's budget counted in epochs (the authors' code) against updates (issue 13, item 1).
+"""The envelope fit's budget counted in epochs (the authors' code) against updates.
 
-    python bench/envelope_budget.py            # the toy batch of issue 13
+    python bench/envelope_budget.py            # the toy batch
     python bench/envelope_budget.py --shipped  # and the shipped Hopper batch (180 k transitions)
 
 Toy batch: S ~ U(-1, 1)^4, G = 50 + 30 sin(2 S_0) + 20 S_1² − |N(0, 8)|, 20 k points; the true

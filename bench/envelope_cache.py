@@ -1,4 +1,4 @@
-"""What the envelope cache (bail.cache, issue 23 item 6) saves.
+"""What the envelope cache (bail.cache) saves.
 
     python bench/envelope_cache.py           # paper_cpu's grid, and a fit then its reuse on the shipped batch
     python bench/envelope_cache.py --smoke   # the live part on a small random batch

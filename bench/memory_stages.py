@@ -1,4 +1,4 @@
-"""Resident memory of the BAIL pipeline stage by stage (issue 4's memory target).
+"""Resident memory of the BAIL pipeline stage by stage (the memory target of docs/performance.md).
 
     python bench/memory_stages.py [--m 4000000] [--updates 1000]
 

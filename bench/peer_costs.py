@@ -1,5 +1,5 @@
-"""The cost of each training cell of a sweep file, measured on short runs (issue 22: "measure the
-per-cell costs first and write the estimate in the sweep file").
+"""The cost of each training cell of a sweep file, measured on short runs: the estimate each
+sweep file writes in its header.
 
     taskset -c 0 python bench/peer_costs.py                      # experiments/peers.toml, shipped batch
     python bench/peer_costs.py --sweep S.toml --dataset B.h5 --short 200 --long 400 --episodes 1

@@ -1,5 +1,5 @@
 """Milliseconds per update of bail's TD3+BC and IQL against d3rlpy's, on the same batch and cores
-(issue 22: "measure per-update time on one pinned core against d3rlpy's ... the bar is ≥ 2× faster").
+(the project's bar: ≥ 2× faster on one pinned core).
 
     taskset -c 0 python bench/peer_speed.py --d3rlpy-python ~/d3rlpy-venv/bin/python [--dataset B.h5]
 

@@ -1,4 +1,4 @@
-"""Performance benchmarks (issue 4): hardware limit, our training code, eager-PyTorch reference,
+"""Performance benchmarks: hardware limit, our training code, eager-PyTorch reference,
 scaling. Prints one table and writes bench/results/<date>.json.
 
     python bench/run.py               # everything (about 20 minutes on 2 cores)

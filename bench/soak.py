@@ -1,4 +1,4 @@
-"""Kill-and-resume soak (issue 10): SIGKILL `bail train` and `bail collect` at N random points
+"""Kill-and-resume soak: SIGKILL `bail train` and `bail collect` at N random points
 each, resume every run until it is done and check it is identical to the uninterrupted run.
 
 Run by hand, not by the test suite (about a minute per trial on one free core):

@@ -1,4 +1,4 @@
-"""Profile of the steps that miss their targets (issue 4), with JAX's profiler.
+"""Profile of the steps that miss their targets (docs/performance.md), with JAX's profiler.
 
     python bench/xla_profile.py            # about 2 minutes on 2 cores; traces under /tmp/bail-profile
 

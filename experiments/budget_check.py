@@ -1,4 +1,4 @@
-"""Does a longer budget change the ranking? Issue 22's 300 k → 1 M check, from two sweeps' runs.
+"""Does a longer budget change the ranking? The 300 k → 1 M check, from two sweeps' runs.
 
     python experiments/budget_check.py SHORT LONG [--out FILE.md]
 

@@ -1,4 +1,4 @@
-"""Does a variant beat the paper's BAIL? Issue 13's rule, computed from a sweep's runs.
+"""Does a variant beat the paper's BAIL? The recommendation rule, computed from a sweep's runs.
 
     python experiments/compare_selectors.py SWEEP [--reference bail-paper] [--out FILE.md]
 
@@ -10,9 +10,10 @@ batch, (x − x_ref) / |x_ref|, then the mean of those differences over the batc
 
 A variant is *recommended* over the reference when, on every batch of the sweep (those its
 ``sweep.json`` names, or else those with runs), both have runs, its mean difference is at least
-+10 % and no batch's is below −10 % (the rule of issue 13). A variant is *incomplete* while it or
-the reference lacks runs on a batch, or lacks a seed its ``sweep.json`` gives it there (the
-variant's own ``seeds``, else the sweep's), so that no verdict rests on part of a cell's seeds.
++10 % and no batch's is below −10 % (the recommendation rule, our threshold). A variant is
+*incomplete* while it or the reference lacks runs on a batch, or lacks a seed its ``sweep.json``
+gives it there (the variant's own ``seeds``, else the sweep's), so that no verdict rests on part of
+a cell's seeds.
 The verdict is given for each figure; the paper's convention, and the one the README names a
 selector by, is the last evaluation.
 

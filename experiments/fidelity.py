@@ -1,4 +1,4 @@
-"""Do bail's TD3+BC and IQL reach d3rlpy's returns? Issue 22 §2's check, from a sweep's runs.
+"""Do bail's TD3+BC and IQL reach d3rlpy's returns? The fidelity check, from a sweep's runs.
 
     python experiments/fidelity.py SWEEP [--out FILE.md] [--figure FILE.png]
 
@@ -9,8 +9,8 @@ return at the last evaluation and each run's mean over the second half of traini
 relative difference from d3rlpy, (m_bail − m_d3rlpy) / |m_d3rlpy|.
 
 The two *agree* on a figure when that difference is within ±10 %, or when the two means are
-closer than the larger of their seed stds (issue 22: "means within 10 %, or inside the seed
-spread"); with a single seed on either side there is no spread and only the 10 % counts.
+closer than the larger of their seed stds (our threshold); with a single seed on either side
+there is no spread and only the 10 % counts.
 
 ``--figure`` draws a panel per batch and algorithm: each side's mean learning curve over its
 seeds with a ±1 std band.

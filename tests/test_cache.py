@@ -1,4 +1,4 @@
-"""The envelope cache (bail.cache, issue 23 item 6): a re-run or a sibling cell reuses the fit of
+"""The envelope cache (bail.cache): a re-run or a sibling cell reuses the fit of
 the same batch, returns, settings and seed, and gets the bits of a run that fitted it."""
 
 import warnings

@@ -1,4 +1,4 @@
-"""Configuration without Python (issue 12): options generated from the config dataclasses, TOML run
+"""Configuration without Python: options generated from the config dataclasses, TOML run
 files, sweep keys, help texts, resume by extension, bail info and bail export's metadata."""
 
 import argparse
@@ -189,7 +189,7 @@ def test_iql_without_its_cosine_schedule_extends_to_the_longer_run(tiny_h5, tmp_
 
 
 def test_iql_refuses_an_extension_before_any_work(tiny_h5, tmp_path, capsys):
-    # the issue's command, at a tiny size: one line, exit 2, the run's files unchanged
+    # a finished IQL run extended with --resume --updates: one line, exit 2, the run's files unchanged
     run = tmp_path / "r"
     run_ok(["train", "--algo", "iql", "--dataset", str(tiny_h5), "--iql.hidden", "32", "32", "--updates", "40",
             "--eval-every", "40", "--episodes", "1", "--quiet", "--out", str(run)], capsys)

@@ -200,7 +200,7 @@ def test_minari_dataset_written_by_minari_loads():
     np.testing.assert_array_equal(np.flatnonzero(batch.terminals), [3, 12])
     np.testing.assert_array_equal(np.flatnonzero(batch.timeouts), [9])
     assert batch.env_id == "Pendulum-v1"
-    # bail info shows what Minari says of a dataset bail did not make (issue 23 item 15)
+    # bail info shows what Minari says of a dataset bail did not make
     from bail.info import describe_batch, format_description
     text = format_description(describe_batch(batch, "minari:test/direct-v0"))
     assert "  author          A. Author\n" in text and "  description     Three short Pendulum episodes." in text

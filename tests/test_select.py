@@ -1,4 +1,4 @@
-"""`bail select` end to end, and the envelope ensemble on the command line (issue 13, items 2 and 4)."""
+"""`bail select` end to end, and the envelope ensemble on the command line ."""
 
 import json
 
