@@ -117,3 +117,58 @@ def test_iql_reward_scale_is_1000_over_the_episode_return_spread():
     rewards = np.array([1, 1, 1, 5, 5, 5, 0, 0, 2], np.float32)  # returns 3, 15, 2
     b = Batch(obs[:-1], np.zeros((m, 1), np.float32), rewards, obs[1:], ends, np.zeros(m, bool), {})
     assert math.isclose(reward_scale(b), 1000 / (15 - 2))
+
+
+def test_the_averaged_actor_is_evaluated_exported_and_resumed_bit_for_bit(tiny_h5, tmp_path, capsys, monkeypatch):
+    import bail.train
+    from bail.cli import main
+    from bail.nets import load_tensors
+
+    def args(out, *extra):
+        return ["train", "--dataset", str(tiny_h5), "--algo", "bail-td3bc", "--td3bc.hidden", "16", "16",
+                "--td3bc.averaged-actor", "--selection.envelope.hidden", "16", "--selection.envelope.max-updates",
+                "40", "--updates", "40", "--eval-every", "20", "--episodes", "1", "--quiet", "--out", str(out), *extra]
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    out = run_ok(args(ref), capsys)
+    header, *rows = (ref / "metrics.csv").read_text().splitlines()
+    # both policies' last, second-half mean (here the one evaluation after update 20) and drop from the best
+    cols = [dict(zip(header.split(","), r.split(","))) for r in rows]
+    for name, prefix in (("live policy (policy.safetensors)", ""), ("averaged policy (policy_averaged.safetensors)",
+                                                                     "averaged_")):
+        r1, r2 = (float(c[prefix + "return_mean"]) for c in cols)
+        assert (f"{name}: last {r2:.1f}, second-half mean {r2:.1f}, drop from its best evaluation "
+                f"{max(r1, r2) - r2:.1f}") in out
+    assert header.startswith("update,return_mean,return_std,normalized_mean,normalized_std,averaged_return_mean,"
+                             "averaged_return_std,averaged_normalized_mean,averaged_normalized_std,")
+    # killed after its first evaluation, resumed: the same bits, the averaged export included
+    real, calls = bail.train.evaluate, []
+
+    def evaluate_then_die(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:  # the second evaluation's live policy
+            raise KeyboardInterrupt
+        return real(*a, **k)
+    monkeypatch.setattr(bail.train, "evaluate", evaluate_then_die)
+    assert main(args(killed)) == 130
+    monkeypatch.setattr(bail.train, "evaluate", real)
+    run_ok(["train", "--resume", "--out", str(killed), "--quiet"], capsys)
+    assert (killed / "metrics.csv").read_bytes() == (ref / "metrics.csv").read_bytes()
+    for name in ("policy.safetensors", "policy_averaged.safetensors"):
+        a, b = load_tensors(ref / name)[0], load_tensors(killed / name)[0]
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    # its export loads in bail evaluate and replays the averaged actor's last evaluation
+    last = dict(zip(header.split(","), rows[-1].split(",")))
+    out = run_ok(["evaluate", "--policy", str(ref / "policy_averaged.safetensors")], capsys)
+    assert f"return {float(last['averaged_return_mean']):.1f} ± {float(last['averaged_return_std']):.1f}" in out
+
+
+def test_with_tau_one_the_averaged_actor_is_the_live_one(tiny_h5, tmp_path, capsys):
+    # θ' ← τ θ + (1 − τ) θ' with τ = 1 copies the actor at every actor step
+    from bail.nets import load_tensors
+
+    run = tmp_path / "r"
+    run_ok(["train", "--dataset", str(tiny_h5), "--algo", "td3bc", "--td3bc.hidden", "16", "16", "--td3bc.tau", "1",
+            "--td3bc.averaged-actor", "--updates", "20", "--eval-every", "20", "--episodes", "1", "--quiet",
+            "--out", str(run)], capsys)
+    live, averaged = load_tensors(run / "policy.safetensors")[0], load_tensors(run / "policy_averaged.safetensors")[0]
+    assert live.keys() == averaged.keys() and all(np.array_equal(live[k], averaged[k]) for k in live)

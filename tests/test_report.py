@@ -165,3 +165,9 @@ def test_titles_and_legends_keep_off_the_figure_edges(tmp_path):
         border = np.concatenate([image[:5].reshape(-1, 3), image[-5:].reshape(-1, 3),
                                  image[:, :5].reshape(-1, 3), image[:, -5:].reshape(-1, 3)])
         assert np.all(border == 1.0), n  # white: nothing drawn within 5 pixels of an edge
+
+
+def test_steadiness_by_hand():
+    from bail.report import steadiness
+    # evaluations 1, 5, 3, 4 at 10…40 updates: last 4; after update 20, 3 and 4 (mean 3.5); best 5, so a drop of 1
+    assert steadiness(np.array([10, 20, 30, 40]), np.array([1.0, 5.0, 3.0, 4.0])) == (4.0, 3.5, 1.0)

@@ -244,6 +244,17 @@ def cmd_train(args) -> None:
         print(f"final evaluation after {last['update']} updates: return "
               f"{last['return_mean']:.1f} ± {last['return_std']:.1f} "
               f"over {plural(episodes, 'episode')}{norm}")
+        others = [k[:-len("_return_mean")] for k in last if k.endswith("_return_mean") and k != "return_mean"]
+        if others:  # each exported policy's figures, side by side: the last one is what a user keeps
+            import numpy as np
+
+            from bail.report import steadiness
+            updates = np.array([row["update"] for row in result.metrics], float)
+            for name in ("", *others):
+                returns = np.array([row[f"{name}_return_mean" if name else "return_mean"] for row in result.metrics])
+                fig = steadiness(updates, returns)
+                print(f"  {name or 'live'} policy ({f'policy_{name}' if name else 'policy'}.safetensors): last "
+                      f"{fig[0]:.1f}, second-half mean {fig[1]:.1f}, drop from its best evaluation {fig[2]:.1f}")
         print(f"learning curve: bail plot {shlex.quote(str(result.out))}")
 
 

@@ -9,7 +9,7 @@ and hands the caller a resumable host snapshot after every stretch.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import jax
@@ -28,6 +28,8 @@ class Program:
     updates})`` as one ``lax.scan`` (``n`` is static); ``export(state)`` is the policy as NumPy
     weights, callable on a batch of observations and with ``save(path, metadata)``. The data are
     ``run``'s arguments, never closed-over constants (XLA would copy those into the program).
+    ``others`` are further exports of the same state, by name (an averaged actor), which every
+    evaluation evaluates and the run saves beside the policy.
     """
 
     init: Callable[[jax.Array], Any]
@@ -35,6 +37,7 @@ class Program:
     export: Callable[[Any], Any]
     data: tuple[jax.Array, ...]
     losses: tuple[str, ...]  # the names of run's losses, in metrics.csv order
+    others: dict[str, Callable[[Any], Any]] = field(default_factory=dict)
 
 
 @dataclass
@@ -59,15 +62,16 @@ class TrainState:
         return cls(int(tensors["update"][0]), tensors["key"], [tensors[f"leaf/{i}"] for i in range(n)])
 
 
-OnEval = Callable[[int, Any, dict[str, float], TrainState], None]
+OnEval = Callable[..., None]  # (update, policy, losses, state, **others)
 
 
 def run_program(program: Program, updates: int, eval_every: int, seed: int = 0,
                 on_eval: OnEval | None = None, resume: TrainState | None = None):
     """Run ``updates`` updates of ``program`` and return its exported final policy.
 
-    Every ``eval_every`` updates (and after the last) ``on_eval(update, policy, losses, state)`` is
-    called with the exported policy, the mean losses of the stretch and the run's state;
+    Every ``eval_every`` updates (and after the last) ``on_eval(update, policy, losses, state,
+    **others)`` is called with the exported policy, the mean losses of the stretch, the run's state
+    and, by name, the program's other exports (none when it has none);
     ``resume`` continues from such a state and gives bit-for-bit the run that was not interrupted.
     """
     run = jax.jit(program.run, static_argnames="n")
@@ -89,5 +93,6 @@ def run_program(program: Program, updates: int, eval_every: int, seed: int = 0,
         done += n
         if on_eval is not None:
             snapshot = TrainState(done, np.asarray(key), [np.asarray(v) for v in jax.tree.leaves(state)])
-            on_eval(done, program.export(state), {k: float(v) for k, v in losses.items()}, snapshot)
+            others = {name: export(state) for name, export in program.others.items()}
+            on_eval(done, program.export(state), {k: float(v) for k, v in losses.items()}, snapshot, **others)
     return program.export(state)

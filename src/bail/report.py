@@ -181,6 +181,13 @@ def second_half(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]
     return float(np.mean(late)), float(np.std(late))
 
 
+def steadiness(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float, float]:
+    """One run's (last evaluation, mean over the second half of training, drop from the best
+    evaluation to the last): the figures that say how much the policy a user ends with, which is
+    the last one, lost against the run's best."""
+    return float(returns[-1]), second_half(updates, returns)[0], float(np.max(returns) - returns[-1])
+
+
 def second_half_trend(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]:
     """How much one run's return still changes over the second half of its training, and the
     standard error of that: the least-squares line through its evaluations after half its

@@ -291,7 +291,8 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
     release_freed_memory()
     digest = _data_digest(program.data)
 
-    metric_fields = (*EVAL_FIELDS, *program.losses, "selected")
+    metric_fields = (*EVAL_FIELDS, *(f"{name}_{f}" for name in program.others for f in EVAL_FIELDS[1:]),
+                     *program.losses, "selected")
     state, metrics, timings = None, [], []
     spent = time.perf_counter() - start if saved_seconds is None else saved_seconds
     if resume and (out / "state.safetensors").exists():
@@ -332,13 +333,17 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         stretch = min(config.eval_every - done % config.eval_every, config.updates - done)
         bar.set_postfix_str(f"compiling, then {stretch} updates to the next evaluation")
 
-    def on_eval(update: int, policy, losses: dict[str, float], snapshot: TrainState) -> None:
+    meta = {"env_id": env_id or "", "algo": config.algo, "bail_version": bail.__version__}
+
+    def on_eval(update: int, policy, losses: dict[str, float], snapshot: TrainState, **others) -> None:
         row = {"update": str(update), "selected": str(selected), **{k: repr(v) for k, v in losses.items()}}
         if env_id is not None:
-            res = evaluate(policy, env_id, episodes=config.eval_episodes, seed=evaluation_seed(config.seed))
-            row.update(return_mean=_fmt(res.mean), return_std=_fmt(res.std),
-                       normalized_mean=_fmt(res.normalized_mean), normalized_std=_fmt(res.normalized_std))
-            bar.set_postfix(ret=f"{res.mean:.0f}", **{k: f"{v:.3g}" for k, v in losses.items()})
+            for prefix, evaluated in (("", policy), *((f"{name}_", p) for name, p in others.items())):
+                res = evaluate(evaluated, env_id, episodes=config.eval_episodes, seed=evaluation_seed(config.seed))
+                row.update({prefix + "return_mean": _fmt(res.mean), prefix + "return_std": _fmt(res.std),
+                            prefix + "normalized_mean": _fmt(res.normalized_mean),
+                            prefix + "normalized_std": _fmt(res.normalized_std)})
+            bar.set_postfix(ret=f"{float(row['return_mean']):.0f}", **{k: f"{v:.3g}" for k, v in losses.items()})
         else:
             bar.set_postfix({k: f"{v:.3g}" for k, v in losses.items()})
         metrics.append({k: row.get(k, "") for k in metric_fields})
@@ -348,6 +353,9 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         write_text(out / "metrics.csv", _csv(metrics, metric_fields))
         write_text(out / "timings.csv", _csv(timings, ("update", "wall_time_s")))
         save_tensors(out / "state.safetensors", snapshot.tensors(), {"data_sha256": digest})
+        if update == config.updates:  # the final policy's siblings, before it: its file means finished
+            for name, other in others.items():
+                other.save(out / f"policy_{name}.safetensors", {**meta, "export": name})
         bar.update(update - bar.n)
 
     try:
@@ -356,8 +364,7 @@ def train(config: TrainConfig | None, out: str | Path, progress: bool = True, re
         bar.close()
         for logger in loggers:
             logger.close()
-    policy.save(out / "policy.safetensors", {"env_id": env_id or "", "algo": config.algo,
-                                             "bail_version": bail.__version__})
+    policy.save(out / "policy.safetensors", meta)
     return RunResult(out, config, [_numbers(row) for row in metrics], selected, policy)
 
 

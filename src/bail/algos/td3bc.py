@@ -61,6 +61,9 @@ class TD3BCConfig:
         noise_clip: c, the clip of that noise, × the action half-range, authors' code
         policy_delay: d, updates per actor (and target) step, authors' code
         normalize_states: states minus the batch's mean over its std + 1e-3, the paper and the authors' code
+        averaged_actor: also evaluate, at every evaluation, and export (``policy_averaged.safetensors``)
+            the Polyak average of the actor that the targets keep (τ): a policy that moves less
+            between evaluations than the live one; ours, off by default
     """
 
     alpha: float = 2.5
@@ -74,6 +77,7 @@ class TD3BCConfig:
     noise_clip: float = 0.5
     policy_delay: int = 2
     normalize_states: bool = True
+    averaged_actor: bool = False
 
     def __post_init__(self) -> None:
         check_ranges(self, "td3bc.", positive=("hidden", "actor_lr", "critic_lr", "batch_size", "policy_delay"),
@@ -115,7 +119,8 @@ def td3bc_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nda
     ``imitate`` (a boolean mask of the rows) draws the imitation minibatch from those rows only:
     ``bail-td3bc``. ``run`` is n updates as one ``lax.scan``; its losses are the mean critic loss,
     and the mean BC term and mean Q_1(s, π(s)) of the actor steps taken. ``export`` gives the
-    :class:`bail.nets.Policy`, with the state normalisation.
+    :class:`bail.nets.Policy`, with the state normalisation; with ``config.averaged_actor`` the
+    program's ``others`` also export the target actor as ``averaged``.
     """
     if len(observations) < config.batch_size:
         raise ConfigError(f"{len(observations)} transitions, fewer than a minibatch of {config.batch_size} "
@@ -183,7 +188,11 @@ def td3bc_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nda
     def export(state: TD3BCState) -> Policy:
         return Policy(to_numpy(state.actor), mean.astype(np.float32), std.astype(np.float32), low, high)
 
-    return Program(init, run, export, (x, x_next, a, r, d, chosen), ("critic_loss", "bc_loss", "actor_q"))
+    def export_averaged(state: TD3BCState) -> Policy:
+        return Policy(to_numpy(state.actor_target), mean.astype(np.float32), std.astype(np.float32), low, high)
+
+    return Program(init, run, export, (x, x_next, a, r, d, chosen), ("critic_loss", "bc_loss", "actor_q"),
+                   {"averaged": export_averaged} if config.averaged_actor else {})
 
 
 def _td3bc(config, batch, act_low, act_high, selection) -> Program:
