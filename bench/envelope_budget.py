@@ -54,9 +54,8 @@ def main():
     print(f"{np.mean(G.max() - G):.2f}")
     report(f"toy {args.m / 1000:g} k", S, G)
     if args.shipped:
-        from bail.algos.bail import SelectionConfig, batch_returns
-        from bail.data import load_batch
-        from bail.train import shipped_batch_path
+        from bail.data import load_batch, shipped_batch_path
+        from bail.selection.pipeline import SelectionConfig, batch_returns
         b = load_batch(shipped_batch_path())
         report("shipped 180 k", b.observations, batch_returns(b, SelectionConfig()))
 

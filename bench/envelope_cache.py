@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def grid(results: Path) -> None:
     from bail.algos.registry import algorithm
-    from bail.envelope import AFTER_FIT
+    from bail.envelope.cache import AFTER_FIT
     from bail.sweep.grid import sweep_from_spec
 
     sweep = sweep_from_spec(json.loads((results / "sweep.json").read_text()), results)
@@ -52,10 +52,9 @@ def grid(results: Path) -> None:
 
 def live(smoke: bool) -> None:
     os.environ["BAIL_CACHE"] = tempfile.mkdtemp(prefix="bail-cache-")
-    from bail.algos.bail import SelectionConfig, batch_returns
-    from bail.data import load_batch
+    from bail.data import load_batch, shipped_batch_path
     from bail.envelope import fit_envelope
-    from bail.train import shipped_batch_path
+    from bail.selection.pipeline import SelectionConfig, batch_returns
 
     if smoke:
         rng = np.random.default_rng(0)

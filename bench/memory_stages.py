@@ -63,13 +63,13 @@ def main() -> None:
         stages = StagePeaks()
         import jax.numpy as jnp
 
-        from bail.algos.bail import SelectionConfig, batch_returns
         from bail.data.io import load_batch
         from bail.envelope import fit_envelope
         from bail.imitation import bc_program
         from bail.loop import run_program
         from bail.memory import aligned_rows, release_freed_memory
         from bail.selection import select
+        from bail.selection.pipeline import SelectionConfig, batch_returns
         jnp.zeros(1).block_until_ready()
         stages.mark("runtime (imports)")
         batch = load_batch(path)

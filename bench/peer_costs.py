@@ -37,10 +37,11 @@ def main() -> None:
     args = p.parse_args()
     os.environ["BAIL_CACHE"] = tempfile.mkdtemp(prefix="bail-cache-")
     from bail.algos.registry import algorithm
+    from bail.data import shipped_batch_path
     from bail.evaluate import evaluate
     from bail.host import cores
     from bail.sweep.grid import read_sweep
-    from bail.train import shipped_batch_path, train
+    from bail.train import train
 
     tmp = Path(tempfile.mkdtemp(prefix="bail-costs-"))
     sweep = read_sweep(args.sweep, tmp / "sweep")

@@ -26,7 +26,7 @@ HERE = Path(__file__).resolve().parent
 
 def bail_update_seconds(name: str, prepared: tuple, updates: int, repeat: int) -> float:
     """Seconds per update of the registered algorithm ``name``'s program on the batch
-    (``prepared``: :func:`bail.train.prepare_batch`'s batch, env id and action bounds)."""
+    (``prepared``: :func:`bail.data.prepare_batch`'s batch, env id and action bounds)."""
     import jax
 
     from bail.algos.registry import algorithm
@@ -64,9 +64,9 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=2000, help="updates per timed stretch")
     p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args()
+    from bail.data import prepare_batch, shipped_batch_path
     from bail.errors import BailError
     from bail.host import cores
-    from bail.train import prepare_batch, shipped_batch_path
 
     dataset = args.dataset or str(shipped_batch_path())
     try:

@@ -118,10 +118,10 @@ def bench_collect(steps=6000) -> float:
 def bench_evaluate(updates=5000, episodes=10) -> dict:
     """Episodes/s and env-steps/s of the vectorised evaluator (10 episodes) with the shipped
     batch's BC policy (a fixed random-init policy falls over at once and flatters the figure)."""
+    from bail.data import prepare_batch
     from bail.evaluate import evaluate
     from bail.imitation import bc_program
     from bail.loop import run_program
-    from bail.train import prepare_batch
     batch, env_id, lo, hi = prepare_batch(None, None)
     policy = run_program(bc_program(batch.observations, batch.actions, lo, hi), updates, updates)
     evaluate(policy, env_id, min(2, episodes))
@@ -135,9 +135,8 @@ def bench_evaluate(updates=5000, episodes=10) -> dict:
 def write_tiled_batch(m: int, path: str) -> int:
     """Write an m-transition batch, the shipped Hopper batch tiled, to ``path`` (uncompressed
     HDF5); returns the bytes of its arrays."""
-    from bail.data import Batch
+    from bail.data import Batch, prepare_batch
     from bail.data.io import save_batch
-    from bail.train import prepare_batch
     small = prepare_batch(None, None)[0]
     b = Batch(*(np.resize(getattr(small, k), (m, *getattr(small, k).shape[1:])) for k in KEYS), small.attrs)
     b.timeouts[-1] = True
@@ -148,17 +147,17 @@ def write_tiled_batch(m: int, path: str) -> int:
 def pipeline(path: str, updates: int, fit_updates: int = 40_000) -> dict:
     """The whole BAIL pipeline as `bail train` runs it (load the batch file, returns, envelope,
     selection, BC; no evaluation); also the batch's bytes and the process's peak RSS."""
-    from bail.algos.bail import SelectionConfig, select_pairs
     from bail.data.io import load_batch
     from bail.envelope import EnvelopeConfig
     from bail.imitation import bc_program
     from bail.loop import run_program
     from bail.memory import aligned_rows, release_freed_memory
+    from bail.selection.pipeline import SelectionConfig, select_pairs
     t0 = time.perf_counter()
     b = load_batch(path)
     m, nbytes = len(b), sum(getattr(b, k).nbytes for k in KEYS)
     t1 = time.perf_counter()
-    sel = select_pairs(b, "bail", SelectionConfig(envelope=EnvelopeConfig(max_updates=fit_updates)))
+    sel = select_pairs(b, "border", SelectionConfig(envelope=EnvelopeConfig(max_updates=fit_updates)))
     epochs = len(sel.envelope.history)
     obs, act = aligned_rows(b.observations, sel.mask), aligned_rows(b.actions, sel.mask)
     del b, sel  # as `bail train` does: training needs only the selected rows
@@ -195,9 +194,9 @@ def pipeline_on_tiled(m: int, updates: int, fit_updates: int = 40_000) -> dict:
 def refit_seconds(epochs=4) -> dict:
     """Wall time of two identical ``epochs``-epoch envelope fits on the shipped batch: the first
     compiles the epoch, the second reuses it."""
-    from bail.algos.bail import SelectionConfig, batch_returns
+    from bail.data import prepare_batch
     from bail.envelope import fit_envelope
-    from bail.train import prepare_batch
+    from bail.selection.pipeline import SelectionConfig, batch_returns
     b = prepare_batch(None, None)[0]
     G = batch_returns(b, SelectionConfig())
     out = []

@@ -25,8 +25,8 @@ ALGOS = ("bc", "bail", "td3bc", "iql", "bcq")
 
 def program_of(name: str, batch):
     """The training program of algorithm ``name`` at its defaults on ``batch``."""
-    from bail.algos.bail import Selection
     from bail.algos.registry import algorithm
+    from bail.selection.pipeline import Selection
 
     spec = algorithm(name)
     config = spec.defaults()
@@ -68,9 +68,8 @@ def main() -> None:
     args = p.parse_args()
     import jax
 
-    from bail.data import load_batch
+    from bail.data import load_batch, shipped_batch_path
     from bail.host import cores
-    from bail.train import shipped_batch_path
 
     batch = load_batch(args.dataset or shipped_batch_path())
     device = jax.devices()[0]

@@ -19,11 +19,11 @@ import math
 
 import numpy as np
 
-from bail.algos.bail import SelectionConfig, batch_returns
 from bail.cli import Parser
+from bail.data import prepare_batch
 from bail.envelope import clip_value, clip_window, fit_envelope
 from bail.selection import select
-from bail.train import prepare_batch
+from bail.selection.pipeline import SelectionConfig, batch_returns
 
 
 def block_clip(V: np.ndarray, G: np.ndarray, window: int) -> float:

@@ -26,16 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
-from bail.algos.bail import SelectionConfig, batch_returns, select_pairs
 from bail.cli import Parser
 from bail.data import load_batch
 from bail.errors import BailError
+from bail.selection.pipeline import SelectionConfig, batch_returns, select_pairs
 
 DEFAULT = SelectionConfig()
-RULES = {  # the sweep's variant name → (algorithm, selection settings), as experiments/paper_cpu.toml
-    "bail": ("bail", DEFAULT), "bail-td": ("bail-td", DEFAULT), "highest": ("highest", DEFAULT),
-    "no-clip": ("bail", replace(DEFAULT, envelope=replace(DEFAULT.envelope, clip=False))),
-    "no-augment": ("bail", replace(DEFAULT, augment="none")),
+RULES = {  # the sweep's variant name → (selection rule, selection settings), as experiments/paper_cpu.toml
+    "bail": ("border", DEFAULT), "bail-td": ("td", DEFAULT), "highest": ("highest", DEFAULT),
+    "no-clip": ("border", replace(DEFAULT, envelope=replace(DEFAULT.envelope, clip=False))),
+    "no-augment": ("border", replace(DEFAULT, augment="none")),
 }
 
 
@@ -69,9 +69,9 @@ def main() -> None:
         mean_G = [f"G {q.mean():.1f}" for q in np.array_split(G, 4)]
         lines.append(f"| {name} | (mean G of the quarter) | | | | " + " | ".join(mean_G) + " |")
         for rule in args.rules:
-            algo, cfg = RULES[rule]
+            by, cfg = RULES[rule]
             for seed in args.seeds if rule != "highest" else [0]:
-                sel = select_pairs(batch, algo, cfg, seed=seed)
+                sel = select_pairs(batch, by, cfg, seed=seed)
                 clip = "–"
                 if sel.envelope is not None:
                     clip = "off" if sel.envelope.clip is None else f"{sel.envelope.clip:.1f}"

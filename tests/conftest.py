@@ -88,27 +88,22 @@ def closeness(g: float, v: float) -> float:
 
 
 # Small networks and a short envelope fit, for whichever algorithm reads them.
-SMALL = {"selection.envelope.hidden": ["32", "32"], "selection.envelope.max-updates": ["60"],
-         "selection.envelope.patience-updates": ["40"], "selection.envelope.val-every": ["20"],
-         "bc.hidden": ["32", "32"], "bcq.vae-hidden": ["32", "32"], "bcq.actor-hidden": ["32", "32"],
-         "bcq.critic-hidden": ["32", "32"], "td3bc.hidden": ["32", "32"],
-         "iql.hidden": ["32", "32"]}
+def _options(settings) -> list[str]:
+    return [a for path, values in settings for a in ("--" + path.replace("_", "-"), *values)]
 
 
 def small(name: str) -> list[str]:
-    """`bail train` options that set SMALL's values for the settings algorithm ``name`` reads."""
-    spec = algorithm(name)
-    return [a for path, values in SMALL.items() if spec.reads_path(path.replace("-", "_"))
-            for a in (f"--{path}", *values)]
+    """`bail train` options that make a run of algorithm ``name`` small and quick: the settings
+    its registration gives for that (``Algorithm.small``)."""
+    return _options(algorithm(name).small)
 
 
 @pytest.fixture
 def fast_envelope():
-    """Command-line options for a small, short envelope fit (SMALL's envelope settings), so that
-    end-to-end tests on tiny data stay fast (the default budget is 40 000 updates, at least 4 000
-    before it can stop)."""
-    return [a for path, values in SMALL.items() if path.startswith("selection.envelope.")
-            for a in (f"--{path}", *values)]
+    """Command-line options for a small, short envelope fit (BAIL's small settings of the envelope),
+    so that end-to-end tests on tiny data stay fast (the default budget is 40 000 updates, at least
+    4 000 before it can stop)."""
+    return _options((path, values) for path, values in algorithm("bail").small if path.startswith("selection.envelope."))
 
 
 def run_ok(argv, capsys):

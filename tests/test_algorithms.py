@@ -15,11 +15,14 @@ import numpy as np
 import pytest
 from conftest import run_ok, run_user_error, small
 
+import bail.evaluations
+import bail.rundir
 import bail.train
 from bail.algos.registry import RECORD_KEYS, algorithm, names, readers
 from bail.cli import build_parser, main, option_of
 from bail.config import config_fields, format_default
 from bail.nets import load_tensors
+from bail.rundir import RunDir
 
 RUN = ["--updates", "40", "--eval-every", "20", "--episodes", "2", "--quiet"]
 
@@ -58,17 +61,17 @@ def test_trains_resumes_and_replays_bit_for_bit(name, tiny_h5, tmp_path, capsys,
     # killed after its first evaluation (the second one never returns), then resumed: the same bits
     # as the uninterrupted run, which also shows that the same seed gives the same bits (the killed
     # run's first stretch, computed afresh, must equal the reference's for the rest to)
-    real, calls = bail.train.evaluate, []
+    real, calls = bail.evaluations.evaluate, []
 
     def evaluate_then_die(*args, **kwargs):
         calls.append(1)
         if len(calls) == 2:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
-    monkeypatch.setattr(bail.train, "evaluate", evaluate_then_die)
+    monkeypatch.setattr(bail.evaluations, "evaluate", evaluate_then_die)
     assert main(train_args(name, tiny_h5, killed)) == 130
     assert not (killed / "policy.safetensors").exists()
-    monkeypatch.setattr(bail.train, "evaluate", real)
+    monkeypatch.setattr(bail.evaluations, "evaluate", real)
     capsys.readouterr()
     # the state it saved at its first evaluation is the policy that evaluation saw
     first = dict(zip(rows[0].split(","), rows[1].split(",")))
@@ -83,7 +86,7 @@ def test_trains_resumes_and_replays_bit_for_bit(name, tiny_h5, tmp_path, capsys,
     run_ok([*train_args(name, tiny_h5, short), "--updates", "20"], capsys)
     before = {p.name: p.read_bytes() for p in short.iterdir()}
     extend = ["train", "--resume", "--out", str(short), "--updates", "40", "--quiet"]
-    if algorithm(name).spans_run(bail.train.read_config(short)):
+    if algorithm(name).spans_run(RunDir(short).config()):
         assert "cannot extend this run of 20 updates" in run_user_error(extend, capsys)
         assert {p.name: p.read_bytes() for p in short.iterdir()} == before
     else:
@@ -92,12 +95,12 @@ def test_trains_resumes_and_replays_bit_for_bit(name, tiny_h5, tmp_path, capsys,
         run_ok(["train", "--resume", "--out", str(short), "--quiet"], capsys)  # finished: nothing changes
         assert same_bits(ref, short)
     # the saved policy loads, saves and loads again to the same actions
-    policy = bail.train.load_policy(ref / "policy.safetensors")
+    policy = bail.rundir.load_policy(ref / "policy.safetensors")
     assert type(policy) is algorithm(name).policy
     policy.save(tmp_path / "copy.safetensors", {"algo": name})
     obs = np.random.default_rng(0).normal(size=(5, 11)).astype(np.float32)
-    np.testing.assert_array_equal(bail.train.load_policy(tmp_path / "copy.safetensors")(obs),
-                                  bail.train.load_policy(ref / "policy.safetensors")(obs))
+    np.testing.assert_array_equal(bail.rundir.load_policy(tmp_path / "copy.safetensors")(obs),
+                                  bail.rundir.load_policy(ref / "policy.safetensors")(obs))
     # bail evaluate replays the run's last evaluation by default
     last = dict(zip(rows[0].split(","), rows[-1].split(",")))
     out = run_ok(["evaluate", "--policy", str(ref)], capsys)

@@ -13,7 +13,7 @@ import pytest
 from conftest import hopper_like_batch, run_ok, run_user_error, small
 from safetensors import safe_open
 
-import bail.algos.bail
+import bail.selection.pipeline
 import bail.train
 from bail.cli import main
 from bail.nets import Policy
@@ -74,8 +74,8 @@ def test_other_algos_select_what_their_definitions_say(tiny_h5, tmp_path, capsys
         selections.append(real_select_pairs(*args, **kwargs))
         return selections[-1]
 
-    real_select_pairs = bail.algos.bail.select_pairs
-    monkeypatch.setattr(bail.algos.bail, "select_pairs", spy)
+    real_select_pairs = bail.selection.pipeline.select_pairs
+    monkeypatch.setattr(bail.selection.pipeline, "select_pairs", spy)
     run = tmp_path / algo
     options = FIT if algo == "bail-td" else ["--fraction", "0.2501"]  # eq. (5) keeps no fixed fraction
     out = run_ok(["train", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(run), *options,

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from conftest import hopper_like_batch, run_ok, run_user_error
 
-from bail.algos.bail import SelectionConfig
 from bail.algos.bcq import BCQConfig
 from bail.algos.progressive import ProgressiveConfig
 from bail.algos.registry import TrainConfig, algorithm, algorithms
@@ -24,6 +23,7 @@ from bail.data import load_batch, save_batch
 from bail.envelope import EnvelopeConfig
 from bail.imitation import BCConfig
 from bail.nets import load_tensors
+from bail.selection.pipeline import SelectionConfig
 from bail.sweep.grid import sweep_from_spec
 
 FAST = ["--updates", "40", "--eval-every", "20", "--episodes", "1", "--quiet"]

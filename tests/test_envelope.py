@@ -94,7 +94,7 @@ def test_early_stopping_restores_best_parameters():
     # the returned parameters reproduce the best epoch's validation loss, not the last epoch's
     import jax.numpy as jnp
     rng = np.random.default_rng(1)
-    from bail.envelope import _split
+    from bail.envelope.fit import _split
     _, val = _split(G, 0.2, rng)
     params = [{k: jnp.asarray(v) for k, v in layer.items()} for layer in env.layers]
     vl = float(envelope_loss(params, jnp.asarray(obs[val]), jnp.asarray(G[val], jnp.float32), 10_000.0))
@@ -104,7 +104,7 @@ def test_early_stopping_restores_best_parameters():
 
 
 def test_split_keeps_highest_return_in_training():
-    from bail.envelope import _split
+    from bail.envelope.fit import _split
     for seed in range(20):
         G = np.random.default_rng(seed).normal(size=50)
         train, val = _split(G, 0.2, np.random.default_rng(seed))
@@ -219,7 +219,7 @@ SMALL = dict(hidden=(32, 32), batch_size=50, lr=1e-2, max_updates=120, patience_
 
 @pytest.mark.parametrize("rule", ["mean", "min", "best"])
 def test_ensemble_is_its_members_fitted_apart_and_combined(rule, monkeypatch):
-    import bail.envelope
+    import bail.envelope.fit
     from bail.envelope import EnvelopeEnsemble
     from bail.seeds import envelope_streams
     obs, G = make_data(6, m=300)
@@ -227,7 +227,7 @@ def test_ensemble_is_its_members_fitted_apart_and_combined(rule, monkeypatch):
     assert isinstance(ens, EnvelopeEnsemble) and len(ens.members) == 3
     for k, member in enumerate(ens.members):
         # member k alone: the single-network program with member k's streams
-        monkeypatch.setattr(bail.envelope, "envelope_streams", lambda seed, member, k=k: envelope_streams(seed, k))
+        monkeypatch.setattr(bail.envelope.fit, "envelope_streams", lambda seed, member, k=k: envelope_streams(seed, k))
         alone = fit_envelope(obs, G, seed=4, **SMALL)
         np.testing.assert_allclose(member.fitted_values, alone.fitted_values, atol=2e-3)  # vmap rounding
         np.testing.assert_allclose([h["val_loss"] for h in member.history],
@@ -270,7 +270,7 @@ def test_batched_epoch_shuffles_equal_one_jax_permutation_per_epoch(n):
     be, bit for bit, the sequence `key, sub = split(key); jax.random.permutation(sub, n)`."""
     import jax
 
-    from bail.envelope import _permute, _shuffle_keys
+    from bail.envelope.fit import _permute, _shuffle_keys
     key = jax.random.PRNGKey(3)
     expected = []
     k = key

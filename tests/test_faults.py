@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 from conftest import hopper_like_batch, run_ok
 
-import bail.algos.bail
+import bail.evaluations
 import bail.nets
+import bail.selection.pipeline
 import bail.train
 from bail.algos.registry import configure
 from bail.cli import main
@@ -78,9 +79,9 @@ def kill_on_call(monkeypatch, target, name, n=1):
 
 STAGES = {  # where the run is killed: (object, attribute, n-th call)
     "loading": (bail.train, "prepare_batch", 1),
-    "envelope fit": (bail.algos.bail, "fit_envelope", 1),
-    "first stretch": (bail.train, "evaluate", 1),  # after the selection was saved
-    "second stretch": (bail.train, "evaluate", 2),
+    "envelope fit": (bail.selection.pipeline, "fit_envelope", 1),
+    "first stretch": (bail.evaluations, "evaluate", 1),  # after the selection was saved
+    "second stretch": (bail.evaluations, "evaluate", 2),
     "policy writing": (bail.nets.Policy, "save", 1),
 }
 
@@ -101,7 +102,7 @@ def test_run_killed_at_each_stage_resumes_to_the_same_result(data, tmp_path, mon
     else:
         if stage != "envelope fit":  # the saved selection is reused, not fitted again
             assert (run / "selection.safetensors").exists()
-            monkeypatch.setattr(bail.algos.bail, "fit_envelope", lambda *a, **k: pytest.fail("refitted"))
+            monkeypatch.setattr(bail.selection.pipeline, "fit_envelope", lambda *a, **k: pytest.fail("refitted"))
         train(None, run, progress=False, resume=True)
     assert_same_run(run, ref)
 
@@ -186,7 +187,7 @@ def test_a_second_sweep_on_a_directory_in_use_is_refused(data, tmp_path, capsys)
 
 def test_ray_cell_whose_worker_dies_is_retried_and_resumes(data, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
-    import bail.sweep.runner as runner
+    import bail.sweep.backends as backends
     from bail.sweep.worker import run_cell
 
     dataset, ref = data
@@ -196,33 +197,33 @@ def test_ray_cell_whose_worker_dies_is_retried_and_resumes(data, tmp_path, monke
     def dies_once(cell):  # sent to the worker by value; its first try dies after the first state
         import os
 
-        import bail.train
+        import bail.rundir
         mark = marks / cell.label.replace("/", "_")
         if mark.exists():
             (mark.parent / (mark.name + ".resumed")).write_text(str((cell.out / "state.safetensors").exists()))
         else:
             mark.touch()
-            save = bail.train.save_tensors
+            save = bail.rundir.save_tensors
 
             def save_then_die(path, *args, **kwargs):
                 save(path, *args, **kwargs)
                 if path.name == "state.safetensors":
                     os._exit(1)
-            bail.train.save_tensors = save_then_die
+            bail.rundir.save_tensors = save_then_die
         return run_cell(cell)
 
     def always_dies(cell):
         import os
         os._exit(1)
 
-    monkeypatch.setattr(runner, "run_cell", dies_once)
+    monkeypatch.setattr(backends, "run_cell", dies_once)
     sweep = sweep_from_spec({**sweep_spec(dataset, algos=("bail", "bc")), "train": {
         "updates": 40, "eval_every": 20, "eval_episodes": 1, "selection": {"envelope": dict(FIT)}}}, out)
     try:
         summary = run_sweep(sweep, out, backend="ray", workers=2, log=lambda _: None)
         # a worker that dies on every try: the cell fails, the sweep itself does not
-        monkeypatch.setattr(runner, "run_cell", always_dies)
-        monkeypatch.setattr(runner, "RETRIES", 0)
+        monkeypatch.setattr(backends, "run_cell", always_dies)
+        monkeypatch.setattr(backends, "RETRIES", 0)
         lost = run_sweep(sweep_from_spec(sweep_spec(dataset), tmp_path / "d"), tmp_path / "d", backend="ray",
                          log=lambda _: None)
     finally:

@@ -11,6 +11,8 @@ import pytest
 from conftest import hopper_like_batch, run_ok, run_user_error
 
 import bail
+import bail.data
+import bail.evaluations
 import bail.report
 import bail.train
 from bail.cli import build_parser, main
@@ -29,7 +31,8 @@ FAST_FIT = ["--selection.envelope.hidden", "32", "--selection.envelope.max-updat
 def refuse_work(m):
     """Within the monkeypatch context ``m``, loading a batch (where every command's work starts)
     fails the test."""
-    m.setattr(bail.train, "prepare_batch", lambda *a, **k: pytest.fail("the command started its work"))
+    for module in (bail.data, bail.train):  # the commands' and the training run's
+        m.setattr(module, "prepare_batch", lambda *a, **k: pytest.fail("the command started its work"))
 
 
 def snapshot(directory):
@@ -100,7 +103,7 @@ def test_plot_and_report_keep_runs_of_other_settings_apart_and_refuse_a_seed_giv
     runs = [write_run(tmp_path / f"f{f}-s{s}", {"algo": "bail", "seed": s, "selection": {"fraction": f}},
                       [100.0 * f + s, 200.0 * f + s]) for f in (0.1, 0.25) for s in (0, 1)]
     drawn = {}
-    monkeypatch.setattr(bail.report, "plot_curves", lambda panels, *a, **k: drawn.update(panels))
+    monkeypatch.setattr(bail.report.figures, "plot_curves", lambda panels, *a, **k: drawn.update(panels))
     plot_runs(runs, tmp_path / "c.png")
     curves = drawn["b (Hopper-v5)"]
     assert sorted(curves) == ["BAIL (selection.fraction 0.1) (2 seeds)", "BAIL (selection.fraction 0.25) (2 seeds)"]
@@ -222,7 +225,7 @@ def test_more_workers_than_cores_is_warned(tmp_path):
 
 def test_an_unfinished_run_offers_its_snapshot(tiny_h5, tmp_path, capsys, monkeypatch):
     run = tmp_path / "r"
-    real, calls = bail.train.evaluate, []
+    real, calls = bail.evaluations.evaluate, []
 
     def evaluate_then_die(*args, **kwargs):
         calls.append(1)
@@ -230,7 +233,7 @@ def test_an_unfinished_run_offers_its_snapshot(tiny_h5, tmp_path, capsys, monkey
             raise KeyboardInterrupt
         return real(*args, **kwargs)
     with monkeypatch.context() as m:
-        m.setattr(bail.train, "evaluate", evaluate_then_die)
+        m.setattr(bail.evaluations, "evaluate", evaluate_then_die)
         assert main(["train", "--dataset", str(tiny_h5), "--algo", "bc", "--bc.hidden", "16", "--updates", "40",
                      "--eval-every", "20", "--episodes", "1", "--quiet", "--out", str(run)]) == 130
     capsys.readouterr()

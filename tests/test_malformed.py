@@ -103,7 +103,7 @@ def test_malformed_corpus(tmp_path, capsys, monkeypatch):
     for name, path in corpus.items():
         # Python API: env-independent problems fail at load, env mismatches at validation
         try:
-            from bail.train import prepare_batch
+            from bail.data import prepare_batch
             prepare_batch(str(path), "Hopper-v5")
             raise AssertionError(f"{name}: accepted")
         except BailError as e:

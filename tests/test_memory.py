@@ -10,7 +10,8 @@ import pytest
 from bail.data import Batch
 from bail.data.io import load_batch, save_batch
 from bail.data.validate import validate_batch
-from bail.envelope import _epoch, fit_envelope
+from bail.envelope import fit_envelope
+from bail.envelope.fit import _epoch
 from bail.memory import (
     ALIGN,
     _malloc_trim,

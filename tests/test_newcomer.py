@@ -14,8 +14,8 @@ import pytest
 from conftest import hopper_like_batch, run_ok, run_user_error
 
 import bail
-import bail.algos.bail
 import bail.collect
+import bail.selection.pipeline
 import bail.sweep.runner
 import bail.train
 from bail.cli import build_parser, main
@@ -110,7 +110,7 @@ def test_an_unfinished_run_says_how_to_finish_it(tiny_h5, tmp_path, capsys, monk
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
-    monkeypatch.setattr(bail.algos.bail, "fit_envelope", interrupted)
+    monkeypatch.setattr(bail.selection.pipeline, "fit_envelope", interrupted)
     assert main(["train", "--dataset", str(tiny_h5), "--out", str(run), *SHORT]) == 130
     err = capsys.readouterr().err
     assert "only the run's settings are saved" in err and f"bail train --resume --out {run}" in err

@@ -120,6 +120,7 @@ def test_iql_reward_scale_is_1000_over_the_episode_return_spread():
 
 
 def test_the_averaged_actor_is_evaluated_exported_and_resumed_bit_for_bit(tiny_h5, tmp_path, capsys, monkeypatch):
+    import bail.evaluations
     import bail.train
     from bail.cli import main
     from bail.nets import load_tensors
@@ -141,16 +142,16 @@ def test_the_averaged_actor_is_evaluated_exported_and_resumed_bit_for_bit(tiny_h
     assert header.startswith("update,return_mean,return_std,normalized_mean,normalized_std,averaged_return_mean,"
                              "averaged_return_std,averaged_normalized_mean,averaged_normalized_std,")
     # killed after its first evaluation, resumed: the same bits, the averaged export included
-    real, calls = bail.train.evaluate, []
+    real, calls = bail.evaluations.evaluate, []
 
     def evaluate_then_die(*a, **k):
         calls.append(1)
         if len(calls) == 3:  # the second evaluation's live policy
             raise KeyboardInterrupt
         return real(*a, **k)
-    monkeypatch.setattr(bail.train, "evaluate", evaluate_then_die)
+    monkeypatch.setattr(bail.evaluations, "evaluate", evaluate_then_die)
     assert main(args(killed)) == 130
-    monkeypatch.setattr(bail.train, "evaluate", real)
+    monkeypatch.setattr(bail.evaluations, "evaluate", real)
     run_ok(["train", "--resume", "--out", str(killed), "--quiet"], capsys)
     assert (killed / "metrics.csv").read_bytes() == (ref / "metrics.csv").read_bytes()
     for name in ("policy.safetensors", "policy_averaged.safetensors"):

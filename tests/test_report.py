@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
 
-import bail.report
+import bail.report.figures
 from bail.cli import main
 from bail.errors import ConfigError
 from bail.plots import plot_curves
@@ -118,7 +118,7 @@ def test_plot_draws_each_batch_in_its_own_panel_and_normalises(tmp_path, monkeyp
     runs = [write_run(tmp_path / f"{algo}{seed}{dataset}", algo, seed, [100.0 + seed, 200.0 + seed], dataset=dataset)
             for dataset in ("one.h5", "two.h5") for algo in ("bail", "bc") for seed in (0, 1)]
     drawn = {}
-    monkeypatch.setattr(bail.report, "plot_curves", lambda panels, *a, **k: drawn.update(panels=panels, **k))
+    monkeypatch.setattr(bail.report.figures, "plot_curves", lambda panels, *a, **k: drawn.update(panels=panels, **k))
     plot_runs(runs, tmp_path / "c.png")
     assert sorted(drawn["panels"]) == ["one (Hopper-v5)", "two (Hopper-v5)"]
     curves = drawn["panels"]["one (Hopper-v5)"]
@@ -147,7 +147,7 @@ def test_every_method_figure_names_its_curves_as_the_tables_name_the_columns(tmp
         write_run(tmp_path / "runs" / "b1" / algo / "s0", "bail" if algo == "bail-paper" else algo, 0, [1.0, 2.0])
     tmp_path.joinpath("sweep.json").write_text(json.dumps({"name": "t", "algos": columns}))
     drawn = {}
-    monkeypatch.setattr(bail.report, "plot_curves", lambda panels, _b, path, *a, **k: drawn.update({path.name: panels}))
+    monkeypatch.setattr(bail.report.figures, "plot_curves", lambda panels, _b, path, *a, **k: drawn.update({path.name: panels}))
     report(tmp_path)
     assert sorted(drawn["learning_curves.png"]["b1"]) == sorted(f"{c} (1 seed)" for c in columns)
     assert sorted(drawn["fig2_learning_curves.png"]["b1"]) == ["BAIL (1 seed)", "BC (1 seed)"]

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from bail.algos.bail import SelectionConfig, batch_returns
 from bail.data.batch import Batch
 from bail.errors import ConfigError
 from bail.returns import mc_returns
+from bail.selection.pipeline import SelectionConfig, batch_returns
 
 
 def random_buffer(rng, n_episodes=12, max_len=40, obs_dim=3):

@@ -10,7 +10,7 @@ from conftest import assert_collected_batch_is_well_formed, small_agents
 
 import bail.collect
 from bail.agents import SAC, SACConfig, make_agent
-from bail.agents.sac import mean_action, sample_action, update_many
+from bail.agents.sac import sample_action, update_many
 from bail.cli import main
 from bail.collect import CollectConfig, collect
 from bail.data import load_batch
@@ -140,8 +140,12 @@ def test_deterministic_policy_is_tanh_of_the_mean_within_bounds():
     obs = np.random.default_rng(6).normal(size=(50, OBS_DIM)).astype(np.float32) * 3
     got = agent.policy()(obs)
     assert got.shape == (50, 3) and np.all(got >= LOW) and np.all(got <= HIGH)
-    np.testing.assert_allclose(got, np.asarray(mean_action(agent.state.actor, jnp.asarray(obs),
-                                                           jnp.asarray(LOW), jnp.asarray(HIGH))), atol=1e-5)
+    # by hand: the actor's outputs are (mean, log σ); the action is centre + half-range · tanh(mean)
+    h = obs
+    for layer in agent.state.actor[:-1]:
+        h = np.maximum(h @ np.asarray(layer["w"]) + np.asarray(layer["b"]), 0)
+    mean = (h @ np.asarray(agent.state.actor[-1]["w"]) + np.asarray(agent.state.actor[-1]["b"]))[:, :3]
+    np.testing.assert_allclose(got, (HIGH + LOW) / 2 + (HIGH - LOW) / 2 * np.tanh(mean), atol=1e-5)
     np.testing.assert_array_equal(agent.act(obs), got)
     assert agent.policy().layers[-1]["w"].shape == (32, 3)  # the mean columns only
 

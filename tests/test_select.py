@@ -32,8 +32,8 @@ def test_select_then_bc_is_bail(tiny_h5, tmp_path, capsys, fast_envelope):
     assert settings["algo"] == "bail" and settings["seed"] == 3 and settings["selected"] == 750
     assert attrs["env_id"] == "Hopper-v5"
     # eq. (4) from its definition: the 750 pairs closest to the clipped envelope, closeness by closeness
-    from bail.algos.bail import SelectionConfig, batch_returns
     from bail.envelope import fit_envelope
+    from bail.selection.pipeline import SelectionConfig, batch_returns
     G = batch_returns(src, SelectionConfig())
     env = fit_envelope(src.observations, G, seed=3, hidden=(32, 32), max_updates=60, patience_updates=40,
                        val_every=20)  # as fast_envelope's options
@@ -65,7 +65,7 @@ def test_select_naive_rules(tiny_h5, tmp_path, capsys, algo, expected):
     run_ok(["select", "--dataset", str(tiny_h5), "--algo", algo, "--out", str(sel), "--quiet"], capsys)
     arrays, _ = read_h5(sel)
     assert "values" not in arrays and "weights" not in arrays
-    from bail.algos.bail import SelectionConfig, batch_returns
+    from bail.selection.pipeline import SelectionConfig, batch_returns
     G = batch_returns(hopper_like_batch(), SelectionConfig())
     np.testing.assert_array_equal(arrays["returns"], G[arrays["index"]])
     assert arrays["index"].tolist() == expected(G.tolist())

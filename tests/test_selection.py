@@ -73,11 +73,10 @@ def test_td_rule():
     assert mask.tolist() == [True, False, True, False, True, False]
 
 
-def test_highest_recent_all():
+def test_highest_recent():
     G = np.array([3.0, 1.0, 4.0, 1.5, 9.0, 2.0, 6.0, 5.0])
     assert np.flatnonzero(select("highest", returns=G, fraction=0.25)).tolist() == [4, 6]
     assert np.flatnonzero(select("recent", returns=G, fraction=0.25)).tolist() == [6, 7]
-    assert select("all", returns=G).all()
 
 
 def test_bad_method_and_fraction():
@@ -90,7 +89,7 @@ def test_bad_method_and_fraction():
 def test_select_pairs_selects_with_the_clipped_envelope(monkeypatch):
     """Step 3 of Algorithm 1 uses min(V, C) (appendix B.3). One-step episodes make G = r; the
     envelope is replaced by one with known values V and clipping value C = 10."""
-    import bail.algos.bail as algo
+    import bail.selection.pipeline as algo
     from bail.data import Batch
     from bail.envelope import Envelope
 
@@ -103,7 +102,7 @@ def test_select_pairs_selects_with_the_clipped_envelope(monkeypatch):
         return Envelope([], np.zeros(2), np.ones(2), 10.0, [], 1, 1, 0.0, fitted_values=V)
 
     monkeypatch.setattr(algo, "fit_envelope", fake_fit)
-    sel = algo.select_pairs(batch, "bail")
+    sel = algo.select_pairs(batch, "border")
     np.testing.assert_array_equal(sel.returns, G)
     # G / min(V, 10) = .5 .9 .75 .8 .5 .933 .8 .6: the top 2 are rows 5 and 1
     # (unclipped, G / V would pick rows 5 and 3)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from conftest import run_ok, run_user_error
 
+import bail.evaluations
 import bail.train
 from bail.algos.registry import Algorithm, register, unregister
 from bail.cli import main
@@ -93,12 +94,12 @@ def test_a_toy_algorithm_trains_resumes_evaluates_and_sweeps(toy, tiny_h5, tmp_p
     assert "--toy.rate is not a setting of --algo bc" in run_user_error(
         ["train", "--dataset", str(tiny_h5), "--algo", "bc", "--toy.rate", "1", "--out", str(tmp_path / "x")], capsys)
     # killed at its second evaluation, resumed: the same bits
-    real = bail.train.evaluate
+    real = bail.evaluations.evaluate
     calls = []
-    monkeypatch.setattr(bail.train, "evaluate", lambda *a, **k: calls.append(1) or (
+    monkeypatch.setattr(bail.evaluations, "evaluate", lambda *a, **k: calls.append(1) or (
         (_ for _ in ()).throw(KeyboardInterrupt) if len(calls) == 2 else real(*a, **k)))
     assert main(["train", "--dataset", str(tiny_h5), "--out", str(killed), *ARGS]) == 130
-    monkeypatch.setattr(bail.train, "evaluate", real)
+    monkeypatch.setattr(bail.evaluations, "evaluate", real)
     run_ok(["train", "--resume", "--out", str(killed), "--quiet"], capsys)
     for name in ("metrics.csv", "config.json", "policy.safetensors"):
         assert (killed / name).read_bytes() == (ref / name).read_bytes(), name

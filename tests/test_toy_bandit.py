@@ -12,11 +12,11 @@ pairs with a ≈ a*(s), and should land far closer.
 
 import numpy as np
 
-from bail.algos.bail import SelectionConfig, select_pairs
 from bail.data import Batch
 from bail.envelope import EnvelopeConfig
 from bail.imitation import BCConfig, bc_program
 from bail.loop import run_program
+from bail.selection.pipeline import SelectionConfig, select_pairs
 
 LOW, HIGH = -np.ones(2, np.float32), np.ones(2, np.float32)
 BC = BCConfig(hidden=(64, 64), batch_size=100)
@@ -42,7 +42,7 @@ def test_static_bail_imitates_the_best_actions_and_bc_does_not():
     held_out = np.random.default_rng(1).uniform(-1, 1, (2000, 2)).astype(np.float32)
     mse = {}
     for algo in ("bail", "bc"):
-        mask = select_pairs(batch, algo, SELECTION, seed=0).mask if algo == "bail" else np.ones(len(batch), bool)
+        mask = select_pairs(batch, "border", SELECTION, seed=0).mask if algo == "bail" else np.ones(len(batch), bool)
         policy = run_program(bc_program(batch.observations[mask], batch.actions[mask], LOW, HIGH, BC), 3000, 3000)
         mse[algo] = float(np.mean(np.sum((policy(held_out) - best_action(held_out)) ** 2, axis=1)))
         if algo == "bail":

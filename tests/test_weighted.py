@@ -9,7 +9,6 @@ import pytest
 from conftest import closeness, run_ok, run_user_error
 from test_cli import FAST
 
-from bail.algos.bail import SelectionConfig, pair_weights
 from bail.errors import ConfigError
 from bail.imitation import BCConfig, bc_program, draw_rows, sampling_counts
 from bail.loop import run_program
@@ -19,6 +18,7 @@ from bail.selection import (
     effective_fraction,
     imitation_weights,
 )
+from bail.selection.pipeline import SelectionConfig, pair_weights
 
 
 def brute_weight(g, v, beta):

@@ -1,25 +1,23 @@
 """bail: Best-Action Imitation Learning for batch deep reinforcement learning.
 
-``bail.fit(data, algo="bail", **settings)`` trains from Python (see :func:`bail.api.fit`); the
-stages are in ``bail.returns``, ``bail.envelope``, ``bail.selection`` and ``bail.imitation``.
+``bail.fit(data, algo="bail", **settings)`` trains from Python (:func:`bail.api.fit`) and
+``bail.load_policy(path)`` reads a trained policy (:func:`bail.rundir.load_policy`); both are
+imported on first use, so that ``import bail`` stays light. The stages are in ``bail.returns``,
+``bail.envelope``, ``bail.selection`` and ``bail.imitation``.
 """
 
 __version__ = "0.1.0"
 
-
-def fit(data=None, algo: str = "bail", out=None, env: str | None = None, seed: int = 0, progress: bool = True,
-        resume: bool = False, tensorboard=None, **settings):
-    """Train ``algo`` on ``data`` (a Batch, a dataset path, ``"minari:<id>"`` or None for the
-    shipped batch) and return the RunResult: :func:`bail.api.fit`, which documents every
-    argument (imported on first use, so that ``import bail`` stays light)."""
-    from bail.api import fit as _fit
-
-    return _fit(data, algo, out, env, seed, progress, resume, tensorboard, **settings)
+_LAZY = {"fit": "bail.api", "load_policy": "bail.rundir"}
 
 
-def load_policy(path):
-    """The trained policy of a run directory (or of a ``policy.safetensors``):
-    :func:`bail.train.load_policy`, imported on first use."""
-    from bail.train import load_policy as _load
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
 
-    return _load(path)
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'bail' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_LAZY])

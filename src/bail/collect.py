@@ -104,24 +104,15 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     ``checkpoint_every`` steps; ``resume`` continues from it and returns exactly the batch of an
     uninterrupted run.
     """
-    c = config
-    obs_dim, low, high = env_spaces(c.env_id)
-    act_dim = low.shape[0]
-    env = make_env(c.env_id)
+    obs_dim, low, high = env_spaces(config.env_id)
+    env = make_env(config.env_id)
     chunk = int(env.spec.max_episode_steps or 1000) if env.spec is not None else 1000
-    agent = make_agent(c.agent, obs_dim, low, high, capacity=c.steps, seed=c.seed, chunk=chunk)
-    start_steps = agent.start_steps if c.start_steps is None else c.start_steps
+    agent = make_agent(config.agent, obs_dim, low, high, capacity=config.steps, seed=config.seed, chunk=chunk)
+    c = config
     if c.start_steps is None:  # the agent's default; the batch and the checkpoint record the number
-        c = replace(c, start_steps=start_steps)
+        c = replace(c, start_steps=agent.start_steps)
     rng = np.random.default_rng(c.seed)
-
-    buf = {"observations": np.zeros((c.steps, obs_dim), np.float32),
-           "actions": np.zeros((c.steps, act_dim), np.float32),
-           "rewards": np.zeros(c.steps, np.float32),
-           "next_observations": np.zeros((c.steps, obs_dim), np.float32),
-           "terminals": np.zeros(c.steps, bool), "timeouts": np.zeros(c.steps, bool)}
-    observations, actions, rewards = buf["observations"], buf["actions"], buf["rewards"]
-    next_observations, terminals, timeouts = buf["next_observations"], buf["terminals"], buf["timeouts"]
+    buf = _empty_buffer(c.steps, obs_dim, low.shape[0])
     eval_steps: list[int] = []
     eval_returns: list[float] = []
 
@@ -132,56 +123,87 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
         obs, _ = env.reset()
     bar = tqdm(total=c.steps, initial=t0, desc=f"collect {c.env_id} {c.agent} σ={c.noise}", unit="step",
                disable=not progress)
-    next_checkpoint = (t0 // checkpoint_every + 1) * checkpoint_every
     try:
         with single_thread_blas():
-            episode_start = t0
-            for t in range(t0, c.steps):
-                if t < start_steps:
-                    action = rng.uniform(low, high).astype(np.float32)
-                else:
-                    action = agent.explore(obs, rng, c.noise)
-                next_obs, reward, terminated, truncated, _ = env.step(action)
-                observations[t], actions[t], rewards[t] = obs, action, reward
-                next_observations[t], terminals[t], timeouts[t] = next_obs, terminated, truncated
-                obs = next_obs
-
-                last = t == c.steps - 1
-                episode_end = terminated or truncated or last
-                if episode_end:
-                    timeouts[t] |= last and not terminated  # the run cut this episode short
-                    ep = slice(episode_start, t + 1)
-                    agent.add_episode(observations[ep], actions[ep], rewards[ep],
-                                      next_observations[ep], terminals[ep])
-                    agent.update(t + 1 - episode_start)  # as many updates as the episode had steps
-                    bar.update(t + 1 - episode_start)
-                    episode_start = t + 1
-
-                if (t + 1) % c.eval_every == 0 or last:
-                    result = evaluate(agent.policy(), c.env_id, c.eval_episodes,
-                                      seed=c.seed + EVAL_SEED_OFFSET)
-                    eval_steps.append(t + 1)
-                    eval_returns.append(result.mean)
-                    bar.set_postfix(eval_return=f"{result.mean:.1f}")
-
-                if episode_end and not last:
-                    if checkpoint is not None and t + 1 >= next_checkpoint:
-                        _save(Path(checkpoint), c, buf, t + 1, agent, rng, env, eval_steps, eval_returns)
-                        next_checkpoint = ((t + 1) // checkpoint_every + 1) * checkpoint_every
-                    obs, _ = env.reset()
+            _run_steps(c, env, agent, rng, (low, high), buf, (eval_steps, eval_returns), obs, t0, bar,
+                       checkpoint, checkpoint_every)
     finally:
         bar.close()
         env.close()
+    return Batch(**buf, attrs=_batch_attrs(c, eval_steps, eval_returns))
 
+
+def _empty_buffer(steps: int, obs_dim: int, act_dim: int) -> dict[str, np.ndarray]:
+    """Zeroed arrays for ``steps`` transitions, by D4RL key: the batch being recorded."""
+    return {"observations": np.zeros((steps, obs_dim), np.float32),
+            "actions": np.zeros((steps, act_dim), np.float32),
+            "rewards": np.zeros(steps, np.float32),
+            "next_observations": np.zeros((steps, obs_dim), np.float32),
+            "terminals": np.zeros(steps, bool), "timeouts": np.zeros(steps, bool)}
+
+
+def _run_steps(c: CollectConfig, env, agent, rng: np.random.Generator, bounds: tuple[np.ndarray, np.ndarray],
+               buf: dict[str, np.ndarray], evals: tuple[list[int], list[float]], obs: np.ndarray, t0: int,
+               bar, checkpoint: str | Path | None, checkpoint_every: int) -> None:
+    """Steps ``t0`` … ``c.steps − 1`` of the collection from observation ``obs``, recorded into
+    ``buf``: the agent trains after every episode, is evaluated every ``c.eval_every`` steps (into
+    ``evals``) and, with ``checkpoint``, the state is saved at episode ends past each
+    ``checkpoint_every`` steps."""
+    assert c.start_steps is not None  # collect() fills in the agent's default
+    low, high = bounds
+    next_checkpoint = (t0 // checkpoint_every + 1) * checkpoint_every
+    episode_start = t0
+    for t in range(t0, c.steps):
+        if t < c.start_steps:
+            action = rng.uniform(low, high).astype(np.float32)
+        else:
+            action = agent.explore(obs, rng, c.noise)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        buf["observations"][t], buf["actions"][t], buf["rewards"][t] = obs, action, reward
+        buf["next_observations"][t], buf["terminals"][t], buf["timeouts"][t] = next_obs, terminated, truncated
+        obs = next_obs
+
+        last = t == c.steps - 1
+        episode_end = terminated or truncated or last
+        if episode_end:
+            buf["timeouts"][t] |= last and not terminated  # the run cut this episode short
+            _train_on_episode(agent, buf, slice(episode_start, t + 1))
+            bar.update(t + 1 - episode_start)
+            episode_start = t + 1
+
+        if (t + 1) % c.eval_every == 0 or last:
+            result = evaluate(agent.policy(), c.env_id, c.eval_episodes, seed=c.seed + EVAL_SEED_OFFSET)
+            evals[0].append(t + 1)
+            evals[1].append(result.mean)
+            bar.set_postfix(eval_return=f"{result.mean:.1f}")
+
+        if episode_end and not last:
+            if checkpoint is not None and t + 1 >= next_checkpoint:
+                _save(Path(checkpoint), c, buf, t + 1, agent, rng, env, *evals)
+                next_checkpoint = ((t + 1) // checkpoint_every + 1) * checkpoint_every
+            obs, _ = env.reset()
+
+
+def _train_on_episode(agent, buf: dict[str, np.ndarray], ep: slice) -> None:
+    """Hand the episode's transitions ``buf[...][ep]`` to the agent, then run as many updates as
+    the episode had steps."""
+    agent.add_episode(buf["observations"][ep], buf["actions"][ep], buf["rewards"][ep],
+                      buf["next_observations"][ep], buf["terminals"][ep])
+    agent.update(ep.stop - ep.start)
+
+
+def _batch_attrs(c: CollectConfig, eval_steps: list[int], eval_returns: list[float]) -> dict:
+    """The recorded batch's attrs: the configuration, the evaluations and the final-policy figure,
+    bail's version and the host."""
+    assert c.start_steps is not None  # collect() fills in the agent's default
     final_mean, final_std = final_policy_stats(eval_steps, eval_returns, c.steps, c.final_fraction)
-    attrs = {
+    return {
         "env_id": c.env_id, "agent": c.agent, "noise": float(c.noise), "seed": int(c.seed),
-        "steps": int(c.steps), "start_steps": int(start_steps), "eval_every": int(c.eval_every),
+        "steps": int(c.steps), "start_steps": int(c.start_steps), "eval_every": int(c.eval_every),
         "eval_episodes": int(c.eval_episodes), "final_policy_mean": final_mean,
         "final_policy_std": final_std, "eval_steps": eval_steps, "eval_returns": eval_returns,
         "version": bail.__version__, "host": host(),
     }
-    return Batch(observations, actions, rewards, next_observations, terminals, timeouts, attrs)
 
 
 def checkpoint_path(out: str | Path) -> Path:

@@ -39,12 +39,15 @@ class ConfigField:
         type: its resolved annotation, e.g. ``int``, ``float | None``, ``tuple[int, ...]``
         default: the value in the default config
         help: its entry in the docstring of the dataclass that declares it ("" if none)
+        choices: the values it may take, where the dataclass names them (its field's
+            ``metadata["choices"]``); None: any value of its type
     """
 
     path: str
     type: Any
     default: Any
     help: str
+    choices: tuple[Any, ...] | None = None
 
 
 @functools.cache
@@ -94,7 +97,7 @@ def config_fields(cls: type, prefix: str = "") -> list[ConfigField]:
         if _nested(tp):
             out.extend(config_fields(tp, f"{prefix}{f.name}."))
         else:
-            out.append(ConfigField(f"{prefix}{f.name}", tp, value, docs.get(f.name, "")))
+            out.append(ConfigField(f"{prefix}{f.name}", tp, value, docs.get(f.name, ""), f.metadata.get("choices")))
     return out
 
 
@@ -217,6 +220,15 @@ def nest(dotted: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def leaf_paths(table: Any, prefix: str = "") -> list[str]:
+    """The dotted paths of a nested table's leaves (an empty table is a leaf; none at the top)."""
+    if not isinstance(table, dict):
+        return [prefix.rstrip(".")]
+    if not table:
+        return [prefix.rstrip(".")] if prefix else []
+    return [p for k, v in table.items() for p in leaf_paths(v, f"{prefix}{k}.")]
+
+
 def merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     """Nested tables ``base`` and ``top`` merged, ``top``'s values winning."""
     out = dict(base)
@@ -242,6 +254,15 @@ def get_path(config: Any, path: str) -> Any:
     for part in path.split("."):
         config = getattr(config, part)
     return config
+
+
+def check_minibatch(rows: int, size: int, setting: str, what: str | None = None,
+                    remedy: str = "a smaller minibatch, or more data") -> None:
+    """ConfigError unless ``rows`` rows fill one minibatch of ``size`` (the setting ``setting``):
+    a run refuses to train on fewer rows than it draws at each update. ``what`` says what the rows
+    are (default: ``<rows> transitions``), ``remedy`` what to change."""
+    if rows < size:
+        raise ConfigError(f"{what or f'{rows} transitions'}, fewer than a minibatch of {size} ({setting}): {remedy}")
 
 
 def read_table_file(path: str | Path, ignore: tuple[str, ...] = ()) -> dict[str, Any]:

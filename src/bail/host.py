@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import platform
 from pathlib import Path
+from typing import Any
 
 # The extensions XLA's CPU code generation chooses between on x86-64.
 ISA = ("sse4_2", "avx", "avx2", "fma", "avx512f")
@@ -31,3 +32,23 @@ def host() -> dict[str, object]:
     name = fields.get("model name") or platform.processor() or None
     flags = [f for f in ISA if f in fields["flags"].split()] if "flags" in fields else None
     return {"cpu": name, "isa": flags, "machine": platform.machine(), "cores": cores()}
+
+
+def versions() -> dict[str, Any]:
+    """What decides a run's numbers besides its settings and data: the versions of Python, bail
+    and the libraries it computes with, JAX's devices and the host (:func:`host`: a run is
+    deterministic for its seed on the same CPU and number of cores)."""
+    from importlib import metadata
+
+    import jax
+
+    import bail
+
+    def version(package: str) -> str | None:
+        try:
+            return metadata.version(package)
+        except metadata.PackageNotFoundError:
+            return None
+    return {"python": platform.python_version(), "bail": bail.__version__,
+            **{p: version(p) for p in ("jax", "jaxlib", "numpy", "gymnasium", "mujoco")},
+            "devices": [str(d) for d in jax.devices()], **host()}

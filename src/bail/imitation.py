@@ -15,7 +15,6 @@ import numpy as np
 import optax
 
 from bail.config import check_ranges
-from bail.errors import ConfigError
 from bail.loop import Program
 from bail.memory import to_device
 from bail.nets import Params, Policy, device_states, init_mlp, mlp, squash, to_numpy
@@ -39,15 +38,6 @@ class BCConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self, "bc.", positive=("hidden", "lr", "batch_size"))
-
-
-def check_minibatch(pairs: int, config: BCConfig) -> None:
-    """ConfigError unless there are at least a minibatch of pairs to imitate: a run refuses to
-    clone fewer pairs than it draws at each update (``bc_program`` itself samples with
-    replacement from any number)."""
-    if pairs < config.batch_size:
-        raise ConfigError(f"{pairs} pairs to imitate, fewer than a minibatch of {config.batch_size} "
-                          "(bc.batch_size): a smaller minibatch, or more data")
 
 
 def bc_loss(params: Params, obs: jax.Array, actions: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:

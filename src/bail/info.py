@@ -9,7 +9,7 @@ import numpy as np
 
 from bail.data.batch import Batch
 
-# What `bail select` stores of the selection it wrote (bail.algos.bail.selected_batch), in print order.
+# What `bail select` stores of the selection it wrote (bail.selection.pipeline.selected_batch), in print order.
 SELECTION_KEYS = ("algo", "rule", "seed", "selected", "source_size", "clip")
 # Batch attributes that describe the collection (bail.collect.collect writes them), in print order.
 COLLECTION_KEYS = ("agent", "noise", "steps", "seed", "start_steps", "eval_every", "eval_episodes",

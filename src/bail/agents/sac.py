@@ -86,12 +86,6 @@ def sample_action(actor: Params, obs: jax.Array, key: jax.Array, low: jax.Array,
     return squash(u, low, high), log_prob - jnp.sum(jnp.log((high - low) / 2))
 
 
-def mean_action(actor: Params, obs: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
-    """The deterministic action ``centre + half · tanh(mean)``: what :meth:`SAC.policy` computes."""
-    mean = jnp.split(mlp(actor, obs), 2, axis=-1)[0]
-    return squash(mean, low, high)
-
-
 def optimizers(config: SACConfig) -> tuple[optax.GradientTransformation, ...]:
     """(actor, critic, temperature) Adam optimisers."""
     return optax.adam(config.actor_lr), optax.adam(config.critic_lr), optax.adam(config.alpha_lr)

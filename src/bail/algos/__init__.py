@@ -1,7 +1,12 @@
 """Batch-RL algorithms, one module each, mapping to its paper's pseudo-code.
 
-Importing the package registers the built-in algorithms (``bail.algos.registry``), in the order
-``bail train --help`` lists them.
+Importing the package imports every module in it, in the order of their names, and each registers
+its algorithms (``bail.algos.registry``); ``bail train --help`` lists them in that order. A new
+built-in algorithm is one more module here.
 """
 
-from bail.algos import bail, bc, bcq, iql, pbc, progressive, td3bc  # noqa: F401  (each registers its algorithms)
+import importlib
+import pkgutil
+
+for _module in sorted(m.name for m in pkgutil.iter_modules(__path__) if m.name != "registry"):
+    importlib.import_module(f"{__name__}.{_module}")

@@ -1,26 +1,21 @@
 """BCQ: batch-constrained deep Q-learning (Fujimoto, Meger, Precup 2019, Algorithm 1; the BAIL
 paper cites its 2018 preprint as Fujimoto et al. 2018a; docs/design.md §4.7).
 
-The BAIL paper's main baseline, following the authors' continuous-control code
-(sfujim/BCQ, ``continuous_BCQ/BCQ.py``): a conditional VAE G_ω models the batch's actions, a
-perturbation model ξ_φ moves its samples by at most Φ·max_action, and twin critics with a soft
-clipped double-Q target value them. For asymmetric bounds max_action is the half-range and
-actions are clipped to [low, high].
+The BAIL paper's main baseline, following the authors' continuous-control code (sfujim/BCQ,
+``continuous_BCQ/BCQ.py``): a conditional VAE G_ω models the batch's actions, a perturbation model
+ξ_φ moves its samples by at most Φ·max_action, and twin critics with a soft clipped double-Q
+target value them. For asymmetric bounds max_action is the half-range and actions are clipped to
+[low, high].
 
-Performance layout (docs/design.md §3):
-- each stretch of iterations is one jitted ``lax.scan`` over the batch, which stays on the device;
-- the twin critics are one network with stacked parameters evaluated under ``vmap``: one batched
-  matmul per layer for both critics;
-- the critic target (10 decoded and perturbed candidates per next state, most of an iteration's
-  FLOPs) is computed outside every gradient;
-- action selection at roll-out time is NumPy on exported weights (:class:`BCQPolicy`).
+Performance layout: besides docs/design.md §3's (one jitted ``lax.scan`` per stretch of
+iterations, NumPy roll-outs: :class:`BCQPolicy`), the twin critics are one network with stacked
+parameters under ``vmap`` (one batched matmul per layer for both), and the critic target (10
+candidates per next state, most of an iteration's FLOPs) is computed outside every gradient.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from itertools import pairwise
-from pathlib import Path
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -28,23 +23,19 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from bail.algos.bcq_policy import BCQPolicy
 from bail.algos.registry import Algorithm, register
 from bail.config import check_ranges
-from bail.errors import CheckpointError, ConfigError
+from bail.errors import ConfigError
 from bail.loop import Program
 from bail.memory import to_device
 from bail.nets import (
     Params,
-    flatten_params,
     init_mlp,
-    load_tensors,
     mlp,
-    mlp_numpy,
-    save_tensors,
     soft_update,
     squash,
     to_numpy,
-    unflatten_params,
 )
 
 
@@ -273,118 +264,6 @@ def bcq_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarr
     return Program(init, run, export, data, ("critic_loss", "actor_loss", "vae_loss"))
 
 
-# --- exported policy (NumPy) -----------------------------------------------------------------------
-
-@dataclass
-class BCQPolicy:
-    """BCQ action selection on exported weights, in NumPy (paper §4, Algorithm 1's policy).
-
-    For each observation, ``n_candidates`` actions are decoded from latents z ~ N(0, 1) clipped to
-    ±``latent_clip``, perturbed, and the one with the highest Q1 is returned. The latents come from
-    the policy's own ``np.random.Generator(seed)``, drawn as one (rows × n_candidates, latent)
-    array per call, row-major (the candidates of row i are rows i·n … i·n + n − 1), so the same
-    calls on a policy with the same seed give the same actions.
-    """
-
-    decoder: list[dict[str, np.ndarray]]
-    actor: list[dict[str, np.ndarray]]
-    critic: list[dict[str, np.ndarray]]  # Q_θ1 only: selection uses the first critic
-    act_low: np.ndarray
-    act_high: np.ndarray
-    phi: float
-    latent_clip: float
-    n_candidates: int
-    seed: int = 0
-    rng: np.random.Generator = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self):
-        self.rng = np.random.default_rng(self.seed)
-
-    @property
-    def act_dim(self) -> int:
-        """Action dimension, from the stored bounds."""
-        return self.act_low.shape[0]
-
-    @property
-    def obs_dim(self) -> int:
-        """Observation dimension: the perturbation model's input less the action."""
-        return self.actor[0]["w"].shape[0] - self.act_dim
-
-    @property
-    def latent_dim(self) -> int:
-        """The VAE's latent dimension: the decoder's input less the observation."""
-        return self.decoder[0]["w"].shape[0] - self.obs_dim
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (rows, act_dim) for observations (rows, obs_dim); a single 1-D observation gives
-        one 1-D action. One forward pass of each network over all rows × candidates."""
-        obs = np.asarray(obs, np.float32)
-        rows = np.atleast_2d(obs)
-        n = self.n_candidates
-        s = np.repeat(rows, n, axis=0)
-        z = np.clip(self.rng.standard_normal((len(s), self.latent_dim), dtype=np.float32),
-                    -self.latent_clip, self.latent_clip)
-        a = squash(mlp_numpy(self.decoder, np.concatenate([s, z], 1)), self.act_low, self.act_high, np)
-        xi = self.phi * (self.act_high - self.act_low) / 2 * np.tanh(mlp_numpy(self.actor, np.concatenate([s, a], 1)))
-        a = np.clip(a + xi, self.act_low, self.act_high)
-        q = mlp_numpy(self.critic, np.concatenate([s, a], 1)).reshape(len(rows), n)
-        best = a.reshape(len(rows), n, -1)[np.arange(len(rows)), q.argmax(1)]
-        return best[0] if obs.ndim == 1 else best
-
-    def save(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
-        """Write the weights, bounds and selection settings as safetensors, tagged policy=bcq."""
-        tensors = flatten_params({"decoder": self.decoder, "actor": self.actor, "critic": self.critic})
-        tensors.update(act_low=np.asarray(self.act_low, np.float32), act_high=np.asarray(self.act_high, np.float32),
-                       phi=np.asarray([self.phi], np.float64),
-                       latent_clip=np.asarray([self.latent_clip], np.float64),
-                       n_candidates=np.asarray([self.n_candidates], np.int64),
-                       seed=np.asarray([self.seed], np.int64))
-        save_tensors(path, tensors, {**(metadata or {}), "policy": "bcq"})
-
-    @classmethod
-    def load(cls, path: str | Path) -> BCQPolicy:
-        """Rebuild a saved policy, its generator restarted from the saved seed. Raises
-        CheckpointError for a file that is not a BCQ policy, missing tensors or inconsistent shapes."""
-        tensors, metadata = load_tensors(path)
-        if metadata.get("policy") != "bcq":
-            raise CheckpointError(f"{path}: not a BCQ policy checkpoint (policy={metadata.get('policy')!r})")
-        try:
-            nets = unflatten_params({k: v for k, v in tensors.items() if "/" in k})
-            decoder, actor, critic = nets["decoder"], nets["actor"], nets["critic"]
-            low, high = tensors["act_low"], tensors["act_high"]
-            settings = [tensors[k] for k in ("phi", "latent_clip", "n_candidates", "seed")]
-        except KeyError as e:
-            raise CheckpointError(f"{path}: checkpoint is missing tensor {e}") from None
-        if any(v.shape != (1,) for v in settings):
-            raise CheckpointError(f"{path}: checkpoint settings phi, latent_clip, n_candidates, seed must "
-                                  f"each hold one value, got shapes {[v.shape for v in settings]}")
-        phi, clip, n, seed = (v[0] for v in settings)
-        policy = cls(decoder, actor, critic, low, high, float(phi), float(clip), int(n), int(seed))
-        if problem := policy._shape_problem():
-            raise CheckpointError(f"{path}: checkpoint tensors have inconsistent shapes ({problem})")
-        if policy.n_candidates < 1 or not policy.latent_clip > 0:
-            raise CheckpointError(f"{path}: checkpoint needs n_candidates >= 1 and latent_clip > 0")
-        return policy
-
-    def _shape_problem(self) -> str | None:
-        """What is wrong with the networks' and bounds' shapes, or None if they fit together."""
-        act_dim = self.act_low.shape[0] if self.act_low.ndim == 1 else -1
-        if self.act_low.shape != (act_dim,) or self.act_high.shape != (act_dim,):
-            return f"act_low {self.act_low.shape}, act_high {self.act_high.shape}"
-        for name, layers in (("decoder", self.decoder), ("actor", self.actor), ("critic", self.critic)):
-            sizes = [(layer["w"].shape, layer["b"].shape) for layer in layers]
-            if (any(len(w) != 2 or b != w[1:] for w, b in sizes)
-                    or any(a[0][1] != b[0][0] for a, b in pairwise(sizes))):
-                return f"{name} layers {sizes}"
-        outs = (self.decoder[-1]["w"].shape[1], self.actor[-1]["w"].shape[1], self.critic[-1]["w"].shape[1])
-        if outs != (act_dim, act_dim, 1):
-            return f"decoder, actor, critic outputs {outs} for {act_dim}-dim actions"
-        if self.critic[0]["w"].shape[0] != self.actor[0]["w"].shape[0] or self.obs_dim < 1 or self.latent_dim < 1:
-            return (f"decoder, actor, critic inputs {self.decoder[0]['w'].shape[0]}, "
-                    f"{self.actor[0]['w'].shape[0]}, {self.critic[0]['w'].shape[0]}")
-        return None
-
-
 def _bcq_on_batch(config, batch, act_low: np.ndarray, act_high: np.ndarray, selection: None) -> Program:
     """BCQ (``config.bcq``) on every transition of ``batch``."""
     return bcq_program(batch.observations, batch.actions, batch.rewards, batch.next_observations,
@@ -393,4 +272,5 @@ def _bcq_on_batch(config, batch, act_low: np.ndarray, act_high: np.ndarray, sele
 
 # One BCQ iteration (VAE, 10 target candidates per next state, twin critics, actor) costs about
 # 30 ms on one core, a BC update about 0.8 ms plus the envelope fit and evaluations.
-register(Algorithm("bcq", "BCQ", (("bcq", BCQConfig),), _bcq_on_batch, BCQPolicy, cost=20.0))
+register(Algorithm("bcq", "BCQ", (("bcq", BCQConfig),), _bcq_on_batch, BCQPolicy, cost=20.0,
+                   small=tuple((f"bcq.{net}_hidden", ("32", "32")) for net in ("vae", "actor", "critic"))))

@@ -30,7 +30,7 @@ import optax
 
 from bail.agents.td3 import Critics, init_twin_critic, twin_critic_loss, twin_q
 from bail.algos.registry import Algorithm, register
-from bail.config import check_ranges
+from bail.config import check_minibatch, check_ranges
 from bail.data import Batch
 from bail.errors import ConfigError
 from bail.loop import Program
@@ -132,9 +132,7 @@ def iql_program(observations: np.ndarray, actions: np.ndarray, rewards: np.ndarr
     means of the value, actor and critic losses and of the advantage weights. ``export`` gives the
     :class:`bail.nets.Policy` acting with the Gaussian's mean.
     """
-    if len(observations) < config.batch_size:
-        raise ConfigError(f"{len(observations)} transitions, fewer than a minibatch of {config.batch_size} "
-                          "(iql.batch_size): a smaller minibatch, or more data")
+    check_minibatch(len(observations), config.batch_size, "iql.batch_size")
     x, x_next = to_device(observations, np.float32), to_device(next_observations, np.float32)
     a, r = to_device(actions, np.float32), to_device(np.ravel(rewards), np.float32)
     d = to_device(np.ravel(terminals).astype(np.float32), np.float32)
@@ -211,4 +209,5 @@ def _horizon(config) -> str | None:
             "--iql.no-cosine-schedule extend)" if config.iql.cosine_schedule else None)
 
 
-register(Algorithm("iql", "IQL", (("iql", IQLConfig),), _iql, Policy, cost=9.5, horizon=_horizon))
+register(Algorithm("iql", "IQL", (("iql", IQLConfig),), _iql, Policy, cost=9.5, horizon=_horizon,
+                   small=(("iql.hidden", ("32", "32")),)))

@@ -16,13 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bail.algos.bail import Selection, imitation_program
+from bail.algos.bail import imitation_program
 from bail.algos.registry import Algorithm, register
-from bail.config import check_ranges
+from bail.config import check_minibatch, check_ranges
 from bail.data import Batch
-from bail.errors import ConfigError
 from bail.imitation import BCConfig
 from bail.nets import Policy
+from bail.selection.pipeline import Selection
 
 
 @dataclass(frozen=True)
@@ -48,12 +48,11 @@ def best_episodes(batch: Batch, fraction: float) -> np.ndarray:
 
 def _select(config, batch: Batch, progress: bool = False) -> Selection:
     mask = best_episodes(batch, config.pbc.fraction)
-    if mask.sum() < config.bc.batch_size:
-        raise ConfigError(f"pbc keeps {int(mask.sum())} of the batch's {len(batch)} pairs, fewer than a minibatch "
-                          f"of {config.bc.batch_size} (bc.batch_size): a larger pbc.fraction, a smaller minibatch, "
-                          "or more data")
+    check_minibatch(int(mask.sum()), config.bc.batch_size, "bc.batch_size",
+                    f"pbc keeps {int(mask.sum())} of the batch's {len(batch)} pairs",
+                    "a larger pbc.fraction, a smaller minibatch, or more data")
     return Selection(mask, "episodes")
 
 
 register(Algorithm("pbc", "%BC", (("pbc", PBCConfig), ("bc", BCConfig)), imitation_program, Policy,
-                   select=_select, select_reads=("pbc", "bc.batch_size")))
+                   select=_select, select_reads=("pbc", "bc.batch_size"), small=(("bc.hidden", ("32", "32")),)))

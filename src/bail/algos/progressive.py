@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from bail.algos.bail import SelectionConfig, batch_returns
+from bail.algos.bail import ALIASES
 from bail.algos.registry import Algorithm, register
-from bail.config import check_ranges
+from bail.config import check_minibatch, check_ranges
 from bail.envelope import (
     EnvelopeConfig,
     envelope_loss,
@@ -43,6 +43,7 @@ from bail.loop import Program
 from bail.memory import to_device
 from bail.nets import Params, Policy, device_states, init_mlp, mlp, squash, to_numpy
 from bail.selection import border_score
+from bail.selection.pipeline import SelectionConfig, batch_returns
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,7 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
                         bc: BCConfig = BCConfig()) -> Program:  # noqa: B008 (frozen)
     """Progressive BAIL (docs/design.md §4.6) as a :class:`bail.loop.Program`.
 
-    ``returns`` are the G of eq. (1) (``bail.algos.bail.batch_returns``); ``fraction`` is p
+    ``returns`` are the G of eq. (1) (``bail.selection.pipeline.batch_returns``); ``fraction`` is p
     (paper §4.2; the authors' progressive code: last_pct = 0.25). ``run`` is n iterations
     of the module docstring's steps 1–4 as one ``lax.scan``; its losses are the means of the BC
     loss on the kept rows and of the envelope loss of eq. (3) (both before their step);
@@ -121,9 +122,7 @@ def progressive_program(observations: np.ndarray, actions: np.ndarray, returns: 
     ``normalize_states`` (the minibatch is ``config.minibatch``).
     """
     obs = np.asarray(observations, np.float32)
-    if len(obs) < config.minibatch:
-        raise ConfigError(f"{len(obs)} transitions, fewer than a minibatch of {config.minibatch} "
-                          "(progressive.minibatch): a smaller minibatch, or more data")
+    check_minibatch(len(obs), config.minibatch, "progressive.minibatch")
     if not len(obs) == len(actions) == len(returns) or len(obs) == 0:
         raise ConfigError(f"need as many actions and returns as observations (at least one), got "
                           f"{len(obs)}, {len(actions)}, {len(returns)}")
@@ -183,4 +182,5 @@ register(Algorithm(
     reads=("selection.fraction", "selection.augment", "selection.gamma", "selection.horizon",
            *(f"selection.envelope.{k}" for k in ("hidden", "K", "lr", "weight_decay", "out_scale",
                                                  "normalize_states")),
-           "bc.hidden", "bc.lr", "bc.normalize_states", "progressive")))
+           "bc.hidden", "bc.lr", "bc.normalize_states", "progressive"),
+    aliases=ALIASES[:2], small=(("selection.envelope.hidden", ("32", "32")), ("bc.hidden", ("32", "32")))))

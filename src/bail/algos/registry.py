@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, make_dataclass
 from typing import Any
 
-from bail.config import apply_overrides, check_ranges, config_fields
+from bail.config import apply_overrides, check_ranges, config_fields, leaf_paths
 from bail.errors import ConfigError
 
 # Keys of a run's config.json that record what a run resolved and ran with, not settings.
@@ -81,10 +81,14 @@ class Algorithm:
         policy: the class of the exported policy: ``policy.load(path)`` reads a saved one
         reads: the dotted paths (tables or fields) within ``tables`` that the algorithm reads;
             None: all of them. Only these are settable and stored in config.json
-        cost: an update's cost relative to a BC update, for the sweep's schedule
+        cost: a run's cost per update relative to a BC update, for the sweep's schedule: a
+            number, or ``cost(config) -> float`` where the settings change it
         select: ``select(config, batch, progress) -> Selection``: the pairs it imitates, saved by
             the run and written by ``bail select``; None: it trains on the whole batch
-        envelope: whether ``select`` fits an upper envelope (envelope.json and envelope.png)
+        envelope: where ``select`` fits an upper envelope (the run writes envelope.json and
+            envelope.png, the report draws Figure 1), ``envelope(config, batch, progress) ->
+            (envelope, V, G)``: that fit alone, with its unclipped values V and the returns G it
+            was fitted to (``bail envelope``); None: no envelope
         select_reads: the dotted paths (tables or fields) that ``select`` reads, the settings of
             ``bail select --algo NAME``; None: every setting the algorithm reads
         episodes: whether it computes returns over the batch's episodes, so that a batch of the
@@ -93,6 +97,11 @@ class Algorithm:
             ``updates`` (a schedule over the run), in words, or None when nothing does. A run
             with a horizon cannot be extended by ``--resume --updates N`` to the run started with
             N, so bail refuses to; None (the default): no setting ever gives one
+        aliases: (short name, dotted setting) pairs: ``--fraction`` for ``selection.fraction``
+            on the command line, ``fraction = 0.1`` in a sweep's variant (a boolean one also
+            ``--no-clip``); one short name means one setting across the registry
+        small: (dotted setting, values) pairs that make a run small and quick (small networks, a
+            short envelope fit), as ``bail train`` options take them: what tests run with
     """
 
     name: str
@@ -101,12 +110,14 @@ class Algorithm:
     program: Callable[..., Any]
     policy: Any  # a class with load(path)
     reads: tuple[str, ...] | None = None
-    cost: float = 1.0
+    cost: float | Callable[[Any], float] = 1.0
     select: Callable[..., Any] | None = None
-    envelope: bool = False
+    envelope: Callable[..., Any] | None = None
     select_reads: tuple[str, ...] | None = None
     episodes: bool | None = None
     horizon: Callable[[Any], str | None] | None = None
+    aliases: tuple[tuple[str, str], ...] = ()
+    small: tuple[tuple[str, tuple[str, ...]], ...] = ()
     config: type = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -117,6 +128,10 @@ class Algorithm:
         for path in self.reads or ():
             if not any(p == path or p.startswith(path + ".") for p in settable):
                 raise ValueError(f"algorithm {self.name}: reads names {path!r}, which is no field of its tables")
+
+    def cost_of(self, config: TrainConfig) -> float:
+        """A run of ``config``'s cost per update relative to a BC update."""
+        return self.cost(config) if callable(self.cost) else float(self.cost)
 
     def defaults(self) -> TrainConfig:
         """The default run configuration of this algorithm."""
@@ -176,9 +191,57 @@ _REGISTRY: dict[str, Algorithm] = {}  # filled by the modules bail.algos imports
 
 def register(algorithm: Algorithm) -> Algorithm:
     """Add ``algorithm`` to the registry (a second one of the same name replaces the first: a
-    module imported again registers again) and return it."""
+    module imported again registers again) and return it; ValueError for a short name (alias)
+    that another algorithm gives another setting."""
+    known = aliases()
+    for short, path in algorithm.aliases:
+        if known.get(short, path) != path:
+            raise ValueError(f"algorithm {algorithm.name}: alias {short!r} is {known[short]!r} elsewhere, not {path!r}")
     _REGISTRY[algorithm.name] = algorithm
     return algorithm
+
+
+def aliases() -> dict[str, str]:
+    """Every registered short name (``Algorithm.aliases``) and the dotted setting it stands for."""
+    return {short: path for a in _REGISTRY.values() for short, path in a.aliases}
+
+
+@dataclass(frozen=True)
+class Paper:
+    """How ``bail report`` lays out the paper's results, set by the module of the algorithm the
+    paper is about (:func:`set_paper`), so that the report itself names no algorithm.
+
+    Attributes:
+        table1: the columns of the paper's Table 1 after the final behaviour policy, in order
+        gain: (column, against): Table 1's last column, the gain of the one over the other
+        figures: (file, what the paper calls it or None, the columns it compares or None for
+            every column): the learning-curve figures, each drawn when at least two of its
+            columns ran (the every-column one always)
+        legends: the figure legends of the paper's named variants (sweep columns that are no
+            algorithm's name; an algorithm's legend is its label)
+        baseline: the column the report compares the others with, unless a sweep names one
+        envelopes: the column whose first seed's envelope.png is each batch's Figure 1
+    """
+
+    table1: tuple[str, ...]
+    gain: tuple[str, str]
+    figures: tuple[tuple[str, str | None, tuple[str, ...] | None], ...]
+    legends: dict[str, str]
+    baseline: str
+    envelopes: str
+
+
+_PAPER: list[Paper] = []
+
+
+def set_paper(paper: Paper) -> None:
+    """Set the report's layout of the paper's results (see :class:`Paper`)."""
+    _PAPER[:] = [paper]
+
+
+def paper() -> Paper:
+    """The report's layout of the paper's results."""
+    return _PAPER[0]
 
 
 def unregister(name: str) -> None:
@@ -203,17 +266,15 @@ def algorithm(name: Any) -> Algorithm:
     return _REGISTRY[name]
 
 
+def policy_owner(meta: dict[str, str]) -> str:
+    """The name of the algorithm that saved a policy file with metadata ``meta``: its ``algo``;
+    the files of bail before the registry name none, and were BCQ's (``policy`` "bcq") or BC's."""
+    return meta.get("algo") or ("bcq" if meta.get("policy") == "bcq" else "bc")
+
+
 def readers(path: str) -> list[str]:
     """The algorithms that read the dotted setting ``path``."""
     return [a.name for a in algorithms() if a.reads_path(path)]
-
-
-def _leaf_paths(table: Any, prefix: str = "") -> list[str]:
-    if not isinstance(table, dict):
-        return [prefix.rstrip(".")]
-    if not table:
-        return [prefix.rstrip(".")] if prefix else []
-    return [p for k, v in table.items() for p in _leaf_paths(v, f"{prefix}{k}.")]
 
 
 def configure(*layers: tuple, base: TrainConfig | None = None) -> TrainConfig:
@@ -233,7 +294,7 @@ def configure(*layers: tuple, base: TrainConfig | None = None) -> TrainConfig:
     config = base if base is not None and base.algo == spec.name else spec.defaults()
     for table, where, *named in layers:
         name = named[0] if named else str
-        for path in _leaf_paths(table):
+        for path in leaf_paths(table):
             if path and not spec.reads_path(path):
                 others = [a for a in readers(path) if a != spec.name]
                 if others:
@@ -255,5 +316,6 @@ def read_stored(stored: dict[str, Any], where: str) -> TrainConfig:
     return apply_overrides(spec.defaults(), table, where)
 
 
-__all__ = ["RECORD_KEYS", "RUN_KEYS", "Algorithm", "TrainConfig", "algorithm", "algorithms", "configure", "names",
-           "read_stored", "readers", "register", "unregister"]
+__all__ = ["RECORD_KEYS", "RUN_KEYS", "Algorithm", "Paper", "TrainConfig", "algorithm", "algorithms", "aliases",
+           "configure", "names", "paper", "policy_owner", "read_stored", "readers", "register", "set_paper",
+           "unregister"]

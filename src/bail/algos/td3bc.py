@@ -35,13 +35,14 @@ import optax
 
 from bail.agents.ddpg import actor_apply
 from bail.agents.td3 import Critics, init_twin_critic, smoothed_target, smoothing_noise, twin_critic_loss, twin_q
-from bail.algos.bail import RETURNS, SelectionConfig, select_pairs
+from bail.algos.bail import ALIASES, RETURNS, SMALL_ENVELOPE, envelope_cost, fit_for
 from bail.algos.registry import Algorithm, register
-from bail.config import check_ranges
+from bail.config import check_minibatch, check_ranges
 from bail.errors import ConfigError
 from bail.loop import Program
 from bail.memory import to_device
 from bail.nets import Params, Policy, init_mlp, obs_stats, soft_update, to_numpy
+from bail.selection.pipeline import SelectionConfig, select_pairs
 
 
 @dataclass(frozen=True)
@@ -122,9 +123,7 @@ def td3bc_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nda
     :class:`bail.nets.Policy`, with the state normalisation; with ``config.averaged_actor`` the
     program's ``others`` also export the target actor as ``averaged``.
     """
-    if len(observations) < config.batch_size:
-        raise ConfigError(f"{len(observations)} transitions, fewer than a minibatch of {config.batch_size} "
-                          "(td3bc.batch_size): a smaller minibatch, or more data")
+    check_minibatch(len(observations), config.batch_size, "td3bc.batch_size")
     obs = np.asarray(observations, np.float32)
     mean, std = obs_stats(obs, config.normalize_states)
     x = to_device(((obs - mean) / std).astype(np.float32), np.float32)
@@ -204,14 +203,16 @@ def _td3bc(config, batch, act_low, act_high, selection) -> Program:
 
 def _bail_selection(config, batch, progress: bool = False):
     """The pairs BAIL imitates (Algorithm 1 lines 2-7), with the run's [selection] settings."""
-    return select_pairs(batch, "bail", config.selection, seed=config.seed, progress=progress)
+    return select_pairs(batch, "border", config.selection, seed=config.seed, progress=progress)
 
 
 # A TD3+BC update (twin critics, their target and, every other update, the actor; 256-256,
 # minibatch 256) took 9.3 ms against a BC update's 1.23 ms (400-300, minibatch 100) on one pinned
 # core of this project's machine (bench/peer_costs.py, 2026-12-17); bail-td3bc runs the same update.
-register(Algorithm("td3bc", "TD3+BC", (("td3bc", TD3BCConfig),), _td3bc, Policy, cost=7.6))
+SMALL = (("td3bc.hidden", ("32", "32")),)
+register(Algorithm("td3bc", "TD3+BC", (("td3bc", TD3BCConfig),), _td3bc, Policy, cost=7.6, small=SMALL))
 register(Algorithm("bail-td3bc", "BAIL + TD3+BC critic", (("selection", SelectionConfig), ("td3bc", TD3BCConfig)),
-                   _td3bc, Policy, cost=7.6, select=_bail_selection, envelope=True,
+                   _td3bc, Policy, cost=envelope_cost(7.6), select=_bail_selection, envelope=fit_for,
                    reads=("selection.fraction", *RETURNS, "selection.envelope", "td3bc"),
-                   select_reads=("selection.fraction", *RETURNS, "selection.envelope")))
+                   select_reads=("selection.fraction", *RETURNS, "selection.envelope"),
+                   aliases=ALIASES[:5], small=(*SMALL_ENVELOPE, *SMALL)))

@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import shutil
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -167,79 +169,109 @@ def export_minari(batch: Batch, dataset_id: str, env_id: str | None = None, over
     An existing id raises ``DatasetError`` unless ``overwrite``, which replaces it (the old
     dataset is restored if the write fails); a failed write removes the partial dataset.
     """
-    import gymnasium as gym
-    import minari
-    from minari.data_collector.episode_buffer import EpisodeBuffer
-
     where = MINARI_PREFIX + dataset_id
     path = check_new_minari(dataset_id, overwrite)
 
     env = _make_env(env_id, batch.env_id)
     try:
-        if env is None:
-            batch = validate_batch(batch, source=where)
-            obs_space = gym.spaces.Box(-np.inf, np.inf, batch.observations.shape[1:], np.float32)
-            act_space = gym.spaces.Box(-np.inf, np.inf, batch.actions.shape[1:], np.float32)
-        else:
-            obs_space, act_space = env.observation_space, env.action_space
-            if not all(isinstance(s, gym.spaces.Box) and len(s.shape) == 1
-                       for s in (obs_space, act_space)):
-                raise EnvError(f"{env.spec.id}: only flat Box observation and action spaces "
-                               "can be exported")
-            obs_space = _float32_box(obs_space)
-            batch = validate_batch(batch, source=where, obs_dim=obs_space.shape[0],
-                                   act_low=act_space.low, act_high=act_space.high)
+        batch, obs_space, act_space = _fitted_to_env(batch, env, where)
         attrs = dict(batch.attrs, **({"env_id": env.spec.id} if env is not None else {}))
         try:
             attrs_json = json.dumps(attrs, default=json_default)
         except TypeError as e:
             raise DatasetError(f"{where}: metadata is not JSON-serialisable ({e})") from e
-
-        ends = np.flatnonzero(batch.episode_ends())
-        starts = np.concatenate([[0], ends[:-1] + 1])
-        buffers = []
-        for k, (s, end) in enumerate(zip(starts, ends)):
-            steps = slice(s, end + 1)
-            truncations = batch.timeouts[steps].copy()
-            truncations[-1] |= not batch.terminals[end]
-            buffers.append(EpisodeBuffer(
-                id=k,
-                observations=np.concatenate([batch.observations[steps],
-                                             batch.next_observations[end:end + 1]]),
-                actions=batch.actions[steps], rewards=batch.rewards[steps],
-                terminations=batch.terminals[steps].copy(), truncations=truncations,
-                infos={key: _padded(np.asarray(arr)[steps]) for key, arr in (step_infos or {}).items()} or None))
-
+        buffers = _episode_buffers(batch, step_infos)
         if author is None:
             author = str(attrs.get("author") or f"bail {attrs.get('version') or bail_version()}")
-        old = None
-        if path.exists():  # overwrite: set the old dataset aside until the new one is written
-            old = path.with_name(f"{path.name}.replaced")
-            shutil.rmtree(old, ignore_errors=True)
-            path.rename(old)
-        try:
-            with warnings.catch_warnings():  # minari nags about every optional metadata field
-                warnings.filterwarnings("ignore", message=r".*(is set to None|env_spec is None)")
-                ref = reference_scores(env.spec.id if env is not None else None)
-                dataset = minari.create_dataset_from_buffers(
-                    dataset_id, buffers, env=env, observation_space=obs_space,
-                    ref_min_score=None if ref is None else ref[0], ref_max_score=None if ref is None else ref[1],
-                    action_space=act_space, algorithm_name=str(attrs.get("agent", "bail")),
-                    author=author, description=describe_for_minari(batch),
-                    data_format="hdf5", jpeg_encoding=False)
-                dataset.storage.update_metadata({ATTRS_KEY: attrs_json})
-        except BaseException as e:
-            shutil.rmtree(path, ignore_errors=True)
-            if old is not None:
-                old.rename(path)
-            if isinstance(e, (OSError, ValueError)):
-                raise DatasetError(f"{where}: cannot write ({one_line(e)})") from e
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        with _replacing(path, where):
+            _create_dataset(dataset_id, buffers, env, obs_space, act_space, attrs, attrs_json, author,
+                            describe_for_minari(batch))
     finally:
         if env is not None:
             env.close()
+
+
+def _fitted_to_env(batch: Batch, env: Any, where: str) -> tuple[Batch, Any, Any]:
+    """``(validated batch, observation space, action space)``: the env's flat Box spaces (observations
+    declared float32), which the data must fit, or without an env unbounded Boxes of the data's
+    widths. Raises EnvError for an env whose spaces are not flat Boxes."""
+    import gymnasium as gym
+
+    if env is None:
+        batch = validate_batch(batch, source=where)
+        obs_space = gym.spaces.Box(-np.inf, np.inf, batch.observations.shape[1:], np.float32)
+        act_space = gym.spaces.Box(-np.inf, np.inf, batch.actions.shape[1:], np.float32)
+        return batch, obs_space, act_space
+    obs_space, act_space = env.observation_space, env.action_space
+    if not all(isinstance(s, gym.spaces.Box) and len(s.shape) == 1 for s in (obs_space, act_space)):
+        raise EnvError(f"{env.spec.id}: only flat Box observation and action spaces can be exported")
+    obs_space = _float32_box(obs_space)
+    batch = validate_batch(batch, source=where, obs_dim=obs_space.shape[0],
+                           act_low=act_space.low, act_high=act_space.high)
+    return batch, obs_space, act_space
+
+
+def _episode_buffers(batch: Batch, step_infos: dict[str, np.ndarray] | None) -> list[Any]:
+    """Minari ``EpisodeBuffer`` s of the batch's episodes (split at ``batch.episode_ends()``), each
+    with its final next_observation appended and an unflagged end stored as a truncation."""
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    ends = np.flatnonzero(batch.episode_ends())
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    buffers = []
+    for k, (s, end) in enumerate(zip(starts, ends)):
+        steps = slice(s, end + 1)
+        truncations = batch.timeouts[steps].copy()
+        truncations[-1] |= not batch.terminals[end]
+        buffers.append(EpisodeBuffer(
+            id=k,
+            observations=np.concatenate([batch.observations[steps],
+                                         batch.next_observations[end:end + 1]]),
+            actions=batch.actions[steps], rewards=batch.rewards[steps],
+            terminations=batch.terminals[steps].copy(), truncations=truncations,
+            infos={key: _padded(np.asarray(arr)[steps]) for key, arr in (step_infos or {}).items()} or None))
+    return buffers
+
+
+def _create_dataset(dataset_id: str, buffers: list[Any], env: Any, obs_space: Any, act_space: Any,
+                    attrs: dict[str, Any], attrs_json: str, author: str, description: str) -> None:
+    """Write the episode buffers as Minari dataset ``dataset_id``, with the env's reference scores
+    if it has any, and the batch's attrs (``attrs_json``) under ``ATTRS_KEY``."""
+    import minari
+
+    with warnings.catch_warnings():  # minari nags about every optional metadata field
+        warnings.filterwarnings("ignore", message=r".*(is set to None|env_spec is None)")
+        ref = reference_scores(env.spec.id if env is not None else None)
+        dataset = minari.create_dataset_from_buffers(
+            dataset_id, buffers, env=env, observation_space=obs_space,
+            ref_min_score=None if ref is None else ref[0], ref_max_score=None if ref is None else ref[1],
+            action_space=act_space, algorithm_name=str(attrs.get("agent", "bail")),
+            author=author, description=description,
+            data_format="hdf5", jpeg_encoding=False)
+        dataset.storage.update_metadata({ATTRS_KEY: attrs_json})
+
+
+@contextmanager
+def _replacing(path: Path, where: str) -> Iterator[None]:
+    """Around the writing of a dataset at ``path``: an old dataset there is set aside, and deleted
+    once the write succeeds; a failed write removes the partial dataset and puts the old one back.
+    OSError and ValueError from the write become DatasetError."""
+    old = None
+    if path.exists():
+        old = path.with_name(f"{path.name}.replaced")
+        shutil.rmtree(old, ignore_errors=True)
+        path.rename(old)
+    try:
+        yield
+    except BaseException as e:
+        shutil.rmtree(path, ignore_errors=True)
+        if old is not None:
+            old.rename(path)
+        if isinstance(e, (OSError, ValueError)):
+            raise DatasetError(f"{where}: cannot write ({one_line(e)})") from e
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def _padded(a: np.ndarray) -> np.ndarray:

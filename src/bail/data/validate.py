@@ -52,13 +52,32 @@ def validate_batch(
     arrays can become device arrays without a copy (``bail.memory``).
     """
     where = source or "batch"
-    if isinstance(batch, Batch):
-        raw: dict[str, Any] = {k: getattr(batch, k) for k in KEYS}
-        attrs = dict(batch.attrs)
-    else:
-        raw = {k: batch.get(k) for k in KEYS}
-        attrs = dict(batch.get("attrs") or {})
+    raw, attrs = _raw_arrays(batch)
+    arrays = _checked_arrays(where, raw)
+    out = _finite_floats(where, arrays)
+    m = len(out["observations"])
+    for key in FLAGS:
+        out[key] = _flags(where, key, arrays.get(key), m)
+    _fill_next_observations(where, out)
+    obs = out["observations"]
+    if obs_dim is not None and obs.shape[1] != obs_dim:
+        raise DatasetError(f"{where}: 'observations' have dim {obs.shape[1]} but the env's "
+                           f"observation space has dim {obs_dim}")
+    if act_low is not None or act_high is not None:
+        out["actions"] = _check_actions(where, out["actions"], act_low, act_high, clip_actions)
+    return Batch(**out, attrs=attrs)
 
+
+def _raw_arrays(batch: Batch | Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``({key: value or None} for every D4RL key, a copy of the attrs)`` of a Batch or a mapping."""
+    if isinstance(batch, Batch):
+        return {k: getattr(batch, k) for k in KEYS}, dict(batch.attrs)
+    return {k: batch.get(k) for k in KEYS}, dict(batch.get("attrs") or {})
+
+
+def _checked_arrays(where: str, raw: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The given values as numeric arrays of the right rank, all with the same (non-zero) number of
+    rows and no zero-width columns; the required keys must be there."""
     missing = [k for k in REQUIRED if raw[k] is None]
     if missing:
         raise DatasetError(f"{where}: missing required key(s) {', '.join(map(repr, missing))}")
@@ -76,7 +95,11 @@ def validate_batch(
             raise DatasetError(f"{where}: {key!r} has zero columns, shape {arr.shape}")
     if m == 0:
         raise DatasetError(f"{where}: empty batch ('observations' has 0 rows)")
+    return arrays
 
+
+def _finite_floats(where: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Every array but the flags as aligned float32, which must all be finite."""
     # Aligned float32 arrays are used as they are, and become zero-copy device arrays (bail.memory).
     out = {k: aligned(arrays[k], np.float32) for k in arrays if k not in FLAGS}
     for key, arr in out.items():
@@ -85,9 +108,12 @@ def validate_batch(
             row = int(np.argwhere(bad)[0][0])
             raise DatasetError(f"{where}: {key!r} contains NaN or inf (first at row {row}; "
                                "values beyond float32 range count as inf)")
-    for key in FLAGS:
-        out[key] = _flags(where, key, arrays.get(key), m)
+    return out
 
+
+def _fill_next_observations(where: str, out: dict[str, np.ndarray]) -> None:
+    """Check ``out``'s next_observations against its observations or, if it has none, fill them in
+    (``observations[i + 1]``, the last row's own) and mark the last row a timeout unless terminal."""
     obs = out["observations"]
     if "next_observations" not in out:
         out["next_observations"] = nxt = aligned_empty(obs.shape, np.float32)
@@ -96,12 +122,6 @@ def validate_batch(
     elif out["next_observations"].shape != obs.shape:
         raise DatasetError(f"{where}: 'next_observations' has shape "
                            f"{out['next_observations'].shape}, 'observations' has {obs.shape}")
-    if obs_dim is not None and obs.shape[1] != obs_dim:
-        raise DatasetError(f"{where}: 'observations' have dim {obs.shape[1]} but the env's "
-                           f"observation space has dim {obs_dim}")
-    if act_low is not None or act_high is not None:
-        out["actions"] = _check_actions(where, out["actions"], act_low, act_high, clip_actions)
-    return Batch(**out, attrs=attrs)
 
 
 def _numeric(where: str, key: str, value: Any) -> np.ndarray:

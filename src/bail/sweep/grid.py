@@ -20,7 +20,7 @@ Example (``experiments/quick.toml``)::
     bc.batch_size = 256                           # nested tables too: [train.bc] batch_size = 256
 
     [variants]                                    # named ablations of an algorithm
-    no-clip = { algo = "bail", clip = false }     # clip, augment, fraction: short for selection keys
+    no-clip = { algo = "bail", clip = false }     # an algorithm's aliases (clip, fraction, ...) stand for its keys
     bcq = { algo = "bcq", seeds = [0] }           # a variant's own seeds replace the top-level list
     big-k = { algo = "bail", selection = { envelope = { K = 100000 } } }  # any [train] key
 
@@ -39,28 +39,20 @@ Example (``experiments/quick.toml``)::
 
 from __future__ import annotations
 
-import json
-import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from bail.agents import AGENTS
-from bail.algos.registry import RUN_KEYS, TrainConfig, algorithm, algorithms, configure, readers
-from bail.collect import CollectConfig, checkpoint_path
-from bail.config import merge
+from bail.algos.registry import RUN_KEYS, TrainConfig, algorithm, algorithms, aliases, configure, readers
+from bail.collect import CollectConfig
+from bail.config import leaf_paths, merge, nest, read_table_file
+from bail.data import shipped_batch_path
 from bail.envs import env_spaces
 from bail.errors import ConfigError
-from bail.train import shipped_batch_path
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from bail.sweep.cells import CollectCell, TrainCell
 
 CELL_KEYS = ("dataset", "env_id", "algo", "seed")  # TrainConfig fields every cell sets itself
-SHORT_VARIANT_KEYS = {"clip": ("selection", "envelope", "clip"), "augment": ("selection", "augment"),
-                      "fraction": ("selection", "fraction")}
 
 
 def train_keys() -> tuple[str, ...]:
@@ -81,10 +73,6 @@ def _read_by(table: dict[str, Any], algo: str, prefix: str = "") -> dict[str, An
     return out
 
 
-def _leaves(table: Any, prefix: str = "") -> list[str]:
-    if not isinstance(table, dict):
-        return [prefix.rstrip(".")]
-    return [p for k, v in table.items() for p in _leaves(v, f"{prefix}{k}.")]
 BATCH_KEYS = ("env", "agent", "noise", "steps", "seeds", "start_steps", "dataset", "name")
 
 
@@ -94,92 +82,18 @@ class Variant:
 
     name: str
     algo: str
-    clip: bool | None = None  # appendix B.3 clipping of the envelope; None: [train]'s
-    augment: str | None = None  # §4.1 augmentation; None: [train]'s
-    fraction: float | None = None  # p of §4.2; None: [train]'s
     seeds: tuple[int, ...] | None = None  # training seeds of this variant; None: the sweep's seeds
-    overrides: dict[str, Any] = field(default_factory=dict)  # any other TrainConfig keys, nested
+    overrides: dict[str, Any] = field(default_factory=dict)  # its TrainConfig keys, nested (aliases expanded)
 
     def settings(self) -> dict[str, Any]:
-        """The variant's TrainConfig keys as one nested table (the short keys expanded)."""
-        table: dict[str, Any] = {}
-        for key, path in SHORT_VARIANT_KEYS.items():
-            value = getattr(self, key)
-            if value is not None:
-                nested: Any = value
-                for part in reversed(path):
-                    nested = {part: nested}
-                table = merge(table, nested)
-        return merge(self.overrides, table)
+        """The variant's TrainConfig keys as one nested table."""
+        return self.overrides
 
     def train_config(self, shared: dict[str, Any]) -> TrainConfig:
         """The configuration of this variant's cells: its algorithm's defaults, the settings of
         the sweep's [train] table ``shared`` that its algorithm reads, then its own settings."""
         return configure((_read_by(shared, self.algo), "[train]"),
                          ({**self.settings(), "algo": self.algo}, f"[variants.{self.name}]"))
-
-
-@dataclass(frozen=True)
-class CollectCell:
-    """Generate one batch with ``bail collect``; done when ``path`` exists."""
-
-    batch: str
-    config: CollectConfig
-    path: Path
-
-    @property
-    def label(self) -> str:
-        """The cell's name in the sweep log."""
-        return f"collect {self.batch}"
-
-    @property
-    def done(self) -> bool:
-        """Whether the batch file is written."""
-        return self.path.exists()
-
-    @property
-    def checkpoint(self) -> Path:
-        """The checkpoint an interrupted collection resumes from (``<batch file>.ckpt``)."""
-        return checkpoint_path(self.path)
-
-
-@dataclass(frozen=True)
-class TrainCell:
-    """One ``bail train`` run; done when ``out/policy.safetensors`` exists."""
-
-    batch: str
-    variant: str
-    seed: int
-    config: TrainConfig
-    out: Path
-    needs: str | None  # the CollectCell.batch it trains on, or None for an existing file
-
-    @property
-    def label(self) -> str:
-        """The cell's name in the sweep log."""
-        return f"train {self.batch}/{self.variant}/s{self.seed}"
-
-    @property
-    def done(self) -> bool:
-        """Whether the run finished (its policy is written) with the cell's updates: a finished
-        run of fewer (copied in from a shorter sweep) is extended, as ``bail train --resume
-        --updates`` does, where its algorithm allows (``run_sweep`` refuses the others)."""
-        return (self.out / "policy.safetensors").exists() and not self.shorter
-
-    @property
-    def started(self) -> bool:
-        """Whether the run began (its ``config.json`` is written), so that it resumes."""
-        return (self.out / "config.json").exists()
-
-    @property
-    def shorter(self) -> bool:
-        """Whether the run began with fewer updates than the cell's (an unreadable config.json
-        counts as not shorter: resuming then names the problem)."""
-        try:
-            stored = json.loads((self.out / "config.json").read_text())["updates"]
-        except (OSError, ValueError, KeyError, TypeError):
-            return False
-        return isinstance(stored, int) and stored < self.config.updates
 
 
 @dataclass(frozen=True)
@@ -265,43 +179,66 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
     seeds = spec.get("seeds", [0])
     if not _int_list(seeds):
         raise ConfigError("seeds must be a non-empty list of integers")
-    known = tuple(a.name for a in algorithms())
-    variants = {a: Variant(a, a) for a in known}
-    vspec = spec.get("variants", {})
-    if not isinstance(vspec, dict):
-        raise ConfigError("[variants] must be a table")
     shared = spec.get("train", {})
     if not isinstance(shared, dict):
         raise ConfigError("[train] must be a table")
     _no_cell_keys(shared, "[train]")
-    for leaf in _leaves(shared):
+    for leaf in leaf_paths(shared):
         if not readers(leaf):
             raise ConfigError(f"[train]: unknown key {leaf!r}; no algorithm reads it (the keys: "
                               f"{', '.join(train_keys())})")
+    variants = _variants(spec.get("variants", {}), shared)
+    algos = _columns(spec, variants, shared)
+    configs = {a: variants[a].train_config(shared) for a in algos}
+    batches = spec.get("batches")
+    if not isinstance(batches, list) or not batches:
+        raise ConfigError("a sweep needs at least one [[batches]] entry")
+    collect, train = [], []
+    sources: dict[str, str] = {}  # batch name → dataset path
+    for i, b in enumerate(batches):
+        cells, entries = _batch_entries(b, f"[[batches]] #{i + 1}", out, sources)
+        collect += cells
+        for name, dataset, needs in entries:
+            for algo in algos:
+                for seed in variants[algo].seeds or seeds:
+                    cfg = replace(configs[algo], dataset=dataset, env_id=b["env"], seed=seed)
+                    train.append(TrainCell(name, algo, seed, cfg, out / "runs" / name / algo / f"s{seed}", needs))
+    return Sweep(str(spec.get("name", out.name)), spec, tuple(collect), tuple(train), sources)
+
+
+def _variants(vspec: Any, shared: dict[str, Any]) -> dict[str, Variant]:
+    """Every algorithm as the variant of its name, and the [variants] table's (aliases expanded)."""
+    known = tuple(a.name for a in algorithms())
+    variants = {a: Variant(a, a) for a in known}
+    if not isinstance(vspec, dict):
+        raise ConfigError("[variants] must be a table")
+    short = aliases()
     for name, v in vspec.items():
         where = f"[variants.{name}]"
         _no_cell_keys({k: x for k, x in v.items() if k != "algo"} if isinstance(v, dict) else v, where)
-        v = dict(_table(v, where, ("algo", "seeds", *SHORT_VARIANT_KEYS, *train_keys())))
+        v = dict(_table(v, where, ("algo", "seeds", *short, *train_keys())))
         if "algo" not in v:
             raise ConfigError(f"{where}: algo is required (one of {', '.join(known)})")
         if v["algo"] not in known:
             raise ConfigError(f"{where}: algo must be one of {', '.join(known)}, got {v['algo']!r}")
-        if "seeds" in v:
-            if not _int_list(v["seeds"]):
-                raise ConfigError(f"{where}: seeds must be a non-empty list of integers")
-            v["seeds"] = tuple(v["seeds"])
-        short = {k: v.pop(k) for k in SHORT_VARIANT_KEYS if k in v}
+        if "seeds" in v and not _int_list(v["seeds"]):
+            raise ConfigError(f"{where}: seeds must be a non-empty list of integers")
         algo, own_seeds = v.pop("algo"), v.pop("seeds", None)
-        variant = Variant(name, algo, seeds=own_seeds, overrides=v, **short)
-        for key, path in SHORT_VARIANT_KEYS.items():  # a short key and its long form both set
-            table: Any = v
-            for part in path:
-                table = table.get(part, {}) if isinstance(table, dict) else {}
-            if key in short and table != {}:
-                raise ConfigError(f"{where}: {key} and {'.'.join(path)} set the same field; keep one")
+        given = {k: v.pop(k) for k in short if k in v}
+        long = set(leaf_paths(v))
+        for key in given:  # an alias and its long form both set
+            if any(p == short[key] or p.startswith(short[key] + ".") for p in long):
+                raise ConfigError(f"{where}: {key} and {short[key]} set the same field; keep one")
+        overrides = merge(v, nest({short[k]: x for k, x in given.items()}))
+        variant = Variant(name, algo, tuple(own_seeds) if own_seeds else None, overrides)
         variant.train_config(shared)  # a malformed setting fails here, naming its variant
         variants[name] = variant
-    algos = spec.get("algos", ["bail"])
+    return variants
+
+
+def _columns(spec: dict[str, Any], variants: dict[str, Variant], shared: dict[str, Any]) -> list[str]:
+    """The sweep's ``algos``: its columns, each a variant, checked with its baseline and [train]."""
+    algos = spec.get("algos", [TrainConfig.algo])
     if not isinstance(algos, list) or not algos:
         raise ConfigError(f"algos must list names from {', '.join(variants)}")
     for a in algos:
@@ -311,67 +248,58 @@ def sweep_from_spec(spec: dict[str, Any], out: str | Path) -> Sweep:
     if "baseline" in spec and spec["baseline"] not in algos:
         raise ConfigError(f"baseline, the column the report compares the others with, must be one of algos "
                           f"({', '.join(algos)}); got {spec['baseline']!r}")
-    for leaf in _leaves(shared):
+    for leaf in leaf_paths(shared):
         if not any(algorithm(variants[a].algo).reads_path(leaf) for a in algos):
             raise ConfigError(f"[train]: {leaf} is read by none of this sweep's algorithms ({', '.join(algos)})")
-    configs = {a: variants[a].train_config(shared) for a in algos}
-    batches = spec.get("batches")
-    if not isinstance(batches, list) or not batches:
-        raise ConfigError("a sweep needs at least one [[batches]] entry")
+    return algos
 
-    collect, train = [], []
-    sources: dict[str, str] = {}  # batch name → dataset path
-    for i, b in enumerate(batches):
-        b = _table(b, f"[[batches]] #{i + 1}", BATCH_KEYS)
-        if "env" not in b:
-            raise ConfigError(f"[[batches]] #{i + 1}: env is required")
-        env_spaces(b["env"])  # an unknown env id fails here, not hours later in a cell
-        if b.get("agent", "ddpg") not in AGENTS:
-            raise ConfigError(f"[[batches]] #{i + 1}: agent must be one of {', '.join(AGENTS)}")
-        if "dataset" in b:
-            if any(k in b for k in ("agent", "noise", "steps", "seeds", "start_steps")):
-                raise ConfigError(f"[[batches]] #{i + 1}: a dataset entry takes no collection keys")
-            name = _unique(_batch_name(b, None), sources)
-            dataset = str(b["dataset"])
-            if dataset == "shipped":
-                dataset = str(shipped_batch_path())
-            elif not dataset.startswith("minari:"):
-                dataset = str(Path(dataset).expanduser())  # "~/bail-study/batches/..." as a shell would
-            sources[name] = dataset
-            entries: list[tuple[str, str, str | None]] = [(name, dataset, None)]  # name, dataset, needs
-        else:
-            entries, batch_seeds = [], b.get("seeds", [0])
-            if not _int_list(batch_seeds):
-                raise ConfigError(f"[[batches]] #{i + 1}: seeds must be a non-empty list of integers")
-            for seed in batch_seeds:
-                name = _unique(_batch_name(b, seed), sources)
-                batch_path = out / "batches" / f"{name}.h5"
-                try:
-                    config = CollectConfig(env_id=b["env"], agent=b.get("agent", "ddpg"),
-                                           noise=float(b.get("noise", 0.5)), steps=int(b.get("steps", 1_000_000)),
-                                           seed=int(seed), start_steps=b.get("start_steps"))
-                except (TypeError, ValueError) as e:
-                    raise ConfigError(f"[[batches]] #{i + 1}: {e}") from None
-                collect.append(CollectCell(name, config, batch_path))
-                sources[name] = str(batch_path)
-                entries.append((name, str(batch_path), name))
-        for name, dataset, needs in entries:
-            for algo in algos:
-                for seed in variants[algo].seeds or seeds:
-                    cfg = replace(configs[algo], dataset=dataset, env_id=b["env"], seed=seed)
-                    train.append(TrainCell(name, algo, seed, cfg, out / "runs" / name / algo / f"s{seed}", needs))
-    return Sweep(str(spec.get("name", out.name)), spec, tuple(collect), tuple(train), sources)
+
+def _batch_entries(b: Any, where: str, out: Path, sources: dict[str, str]
+                   ) -> tuple[list[CollectCell], list[tuple[str, str, str | None]]]:
+    """One [[batches]] entry's collection cells and its batches, each (name, dataset, the
+    collection cell it needs or None); ``sources`` gains each batch's dataset."""
+    b = _table(b, where, BATCH_KEYS)
+    if "env" not in b:
+        raise ConfigError(f"{where}: env is required")
+    env_spaces(b["env"])  # an unknown env id fails here, not hours later in a cell
+    if b.get("agent", "ddpg") not in AGENTS:
+        raise ConfigError(f"{where}: agent must be one of {', '.join(AGENTS)}")
+    if "dataset" in b:
+        if any(k in b for k in ("agent", "noise", "steps", "seeds", "start_steps")):
+            raise ConfigError(f"{where}: a dataset entry takes no collection keys")
+        name = _unique(_batch_name(b, None), sources)
+        dataset = str(b["dataset"])
+        if dataset == "shipped":
+            dataset = str(shipped_batch_path())
+        elif not dataset.startswith("minari:"):
+            dataset = str(Path(dataset).expanduser())  # "~/bail-study/batches/..." as a shell would
+        sources[name] = dataset
+        return [], [(name, dataset, None)]
+    cells, batch_seeds = [], b.get("seeds", [0])
+    entries: list[tuple[str, str, str | None]] = []
+    if not _int_list(batch_seeds):
+        raise ConfigError(f"{where}: seeds must be a non-empty list of integers")
+    for seed in batch_seeds:
+        name = _unique(_batch_name(b, seed), sources)
+        batch_path = out / "batches" / f"{name}.h5"
+        try:
+            config = CollectConfig(env_id=b["env"], agent=b.get("agent", "ddpg"), noise=float(b.get("noise", 0.5)),
+                                   steps=int(b.get("steps", 1_000_000)), seed=int(seed),
+                                   start_steps=b.get("start_steps"))
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"{where}: {e}") from None
+        cells.append(CollectCell(name, config, batch_path))
+        sources[name] = str(batch_path)
+        entries.append((name, str(batch_path), name))
+    return cells, entries
 
 
 def read_sweep(path: str | Path, out: str | Path | None = None) -> Sweep:
     """Parse a sweep TOML file; ``out`` defaults to ``runs/<name>``."""
     path = Path(path)
-    try:
-        spec = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: sweep file does not exist") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"{path}: not a readable TOML file ({e})") from None
+    if not path.exists():
+        raise ConfigError(f"{path}: sweep file does not exist")
+    spec = read_table_file(path)
     try:
         return sweep_from_spec(spec, out or Path("runs") / str(spec.get("name", path.stem)))
     except ConfigError as e:

@@ -9,41 +9,25 @@ from __future__ import annotations
 
 import fcntl
 import json
-import multiprocessing
 import os
 import warnings
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from bail.algos.registry import algorithm
 from bail.errors import BailError, ConfigError, WriteError
 from bail.files import check_writable, json_default, one_line, plural, write_json
 from bail.host import cores
-from bail.sweep.grid import CollectCell, Sweep, TrainCell
-from bail.sweep.worker import batch_info, batch_info_path, pin_to_core, run_cell
+from bail.rundir import RunDir
+from bail.sweep.backends import Inline, Pool, Ray
+from bail.sweep.cells import CollectCell, TrainCell
+from bail.sweep.grid import Sweep
+from bail.sweep.worker import batch_info, batch_info_path
 
 BACKENDS = ("local", "ray")
 LOCK_FILE = "sweep.lock"  # held by the sweep running in a directory
-RETRIES = 3  # runs of a cell whose worker process died (local pool or Ray), after the first
-# An ensemble of N envelopes costs about 0.8 N single-envelope cells (N = 5: 269-301 s against
-# 59-84 s at 20 k updates in docs/results/beyond, where the envelope fit dominates).
-ENSEMBLE_MEMBER_COST = 0.8
-
-
-def _cost(cell: TrainCell) -> float:
-    """A training cell's rough cost relative to a BC-based one, from its algorithm's registered
-    cost per update and its envelope ensemble's size."""
-    spec = algorithm(cell.config.algo)
-    config: Any = cell.config  # a selecting algorithm's config has the [selection] table
-    n = config.selection.envelope.ensemble if spec.envelope else 1
-    return spec.cost * max(1.0, ENSEMBLE_MEMBER_COST * n)
-
-
 def _schedule(sweep: Sweep) -> Callable[[CollectCell | TrainCell], tuple]:
     """Sort key of the cells to run: batch by batch in the sweep file's order — a batch's
     collection, then its training cells, costliest first. On a few local workers whole batches
@@ -54,7 +38,7 @@ def _schedule(sweep: Sweep) -> Callable[[CollectCell | TrainCell], tuple]:
     def key(cell: CollectCell | TrainCell) -> tuple:
         if isinstance(cell, CollectCell):
             return rank[cell.batch], 0, 0.0
-        return rank[cell.batch], 1, -_cost(cell)
+        return rank[cell.batch], 1, -algorithm(cell.config.algo).cost_of(cell.config)
     return key
 
 
@@ -140,124 +124,6 @@ def _show(value) -> str:
     return "absent" if value is _MISSING else repr(value)
 
 
-class _Inline:
-    """Runs each cell in this process when it is submitted."""
-
-    slots = 1
-
-    def __init__(self) -> None:
-        self.done: list[tuple[object, tuple]] = []
-
-    def submit(self, cell):
-        self.done.append((cell, run_cell(cell)))
-
-    def wait_one(self):
-        return self.done.pop(0)
-
-    def close(self):
-        pass
-
-
-class _Pool:
-    """N spawned worker processes, each pinned to its own core (fork deadlocks under JAX).
-
-    A worker process that dies (killed, out of memory) breaks the whole process pool and every
-    cell in flight with it: the pool is started anew and those cells are submitted again, up to
-    RETRIES times each, resuming from their checkpoints; a cell that still fails is reported as
-    failed, like any other.
-    """
-
-    def __init__(self, workers: int, log: Callable[[str], None]):
-        self.slots = workers
-        self.log = log
-        self.futures: dict[Future, CollectCell | TrainCell] = {}  # future → its cell
-        self.tries: dict[str, int] = {}  # cell label → runs lost to a dead worker
-        self.lost: list[tuple[CollectCell | TrainCell, tuple]] = []  # cells out of retries, reported one by one
-        self._start()
-
-    def _start(self) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        cores = ctx.Queue()
-        available = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
-        for i in range(self.slots):
-            cores.put(available[i % len(available)])
-        self.pool = ProcessPoolExecutor(self.slots, mp_context=ctx, initializer=pin_to_core, initargs=(cores,))
-
-    def submit(self, cell):
-        self.futures[self.pool.submit(run_cell, cell)] = cell
-
-    def wait_one(self):
-        while not self.lost:
-            done, _ = wait(self.futures, return_when=FIRST_COMPLETED)
-            future = next(iter(done))
-            try:
-                result = future.result()
-            except BrokenProcessPool:
-                self._restart()
-                continue
-            return self.futures.pop(future), result
-        return self.lost.pop(0)
-
-    def _restart(self) -> None:
-        """Start a new pool and resubmit the cells the broken one lost (not those it had finished)."""
-        self.pool.shutdown(wait=True, cancel_futures=True)
-        finished = {f: c for f, c in self.futures.items()
-                    if not f.cancelled() and not isinstance(f.exception(), BrokenProcessPool)}
-        cells = [c for f, c in self.futures.items() if f not in finished]
-        self.log(f"a worker process died: restarting the pool and resubmitting {len(cells)} cell(s)")
-        self.futures = finished
-        self._start()
-        for cell in cells:
-            tries = self.tries[cell.label] = self.tries.get(cell.label, 0) + 1
-            if tries > RETRIES:
-                self.lost.append((cell, (False, f"its worker process died {tries} times", 0.0)))
-            else:
-                self.submit(cell)
-
-    def close(self):
-        self.pool.shutdown(cancel_futures=True)
-
-
-class _Ray:
-    """One Ray task per cell on the cluster at ``address`` (None starts a local Ray instance).
-
-    A task whose worker process dies (killed, out of memory, its node lost) is run again, up to
-    RETRIES times, and resumes from the checkpoint its cell left; a cell that still fails is
-    reported as failed, like any other.
-    """
-
-    slots = 1 << 30  # Ray queues the tasks itself
-
-    def __init__(self, address: str | None, workers: int):
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError("--backend ray needs Ray: pip install 'bail[ray]'") from None
-        self.ray = ray
-        if not ray.is_initialized():
-            kwargs: dict[str, Any] = {} if address else {"num_cpus": workers}
-            try:
-                ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
-            except (ConnectionError, RuntimeError, ValueError) as e:
-                raise ConfigError(f"cannot connect to the Ray cluster at {address}: {e}") from None
-        self.task = ray.remote(num_cpus=1, max_retries=RETRIES)(run_cell)
-        self.refs: dict[Any, object] = {}  # Ray object ref → its cell
-
-    def submit(self, cell):
-        self.refs[self.task.remote(cell)] = cell
-
-    def wait_one(self):
-        (ref,), _ = self.ray.wait(list(self.refs), num_returns=1)
-        cell = self.refs.pop(ref)
-        try:
-            return cell, self.ray.get(ref)
-        except self.ray.exceptions.RayError as e:  # the worker died on every try, or Ray failed
-            return cell, (False, f"Ray: {type(e).__name__}: {one_line(e)}", 0.0)
-
-    def close(self):
-        pass
-
-
 def _check_extensions(cells: tuple[TrainCell, ...]) -> None:
     """ConfigError for the first run copied in with fewer updates than its cell's that cannot be
     extended to the run started with the cell's (see ``Algorithm.horizon``)."""
@@ -339,11 +205,11 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     if total == 0:
         return SweepSummary(0, skipped, [])
 
-    executor: _Inline | _Pool | _Ray
+    executor: Inline | Pool | Ray
     if backend == "ray":
-        executor = _Ray(address, workers)
+        executor = Ray(address, workers)
     else:
-        executor = _Inline() if workers == 1 else _Pool(workers, log)
+        executor = Inline() if workers == 1 else Pool(workers, log)
     ran, failed, in_flight = 0, [], 0
     try:
         while ready or in_flight:
@@ -369,15 +235,6 @@ def _run_locked(sweep: Sweep, out: Path, backend: str, workers: int, address: st
     return SweepSummary(ran, skipped, failed)
 
 
-def _updates_done(run: Path) -> int | None:
-    """The last evaluated update in a run directory's ``metrics.csv``, or None if it has none."""
-    try:
-        lines = (run / "metrics.csv").read_text().split()
-        return int(lines[-1].split(",")[0]) if len(lines) > 1 else None
-    except (OSError, ValueError, IndexError):
-        return None
-
-
 def _steps_done(checkpoint: Path) -> int | None:
     """The environment steps recorded in a collection checkpoint's header (its tensors are not
     read), or None if it cannot be read."""
@@ -394,11 +251,9 @@ def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
     """(state, cell label) of every cell, in the order :func:`run_sweep` would run them; the state
     is ``done``, ``started`` (a checkpoint it resumes from, with the steps or updates done),
     ``refused`` (evaluations without the state to resume them, which running the cell refuses:
-    :func:`bail.train.evaluations_without_state`) or ``to do``. Reads only file names,
+    :meth:`bail.rundir.RunDir.evaluations_without_state`) or ``to do``. Reads only file names,
     ``metrics.csv`` and checkpoint headers: safe beside a running sweep. Raises ConfigError when
     ``out`` holds a different sweep."""
-    from bail.train import evaluations_without_state
-
     _new_spec(sweep, Path(out))
     cells: list[CollectCell | TrainCell] = [*sweep.collect, *sweep.train]
     rows = []
@@ -408,10 +263,11 @@ def sweep_status(sweep: Sweep, out: str | Path) -> list[tuple[str, str]]:
         elif isinstance(cell, CollectCell) and cell.checkpoint.exists():
             steps = _steps_done(cell.checkpoint)
             state = "started" if steps is None else f"started, {steps} of {cell.config.steps} steps"
-        elif isinstance(cell, TrainCell) and cell.started and (lost := evaluations_without_state(cell.out)) > 1:
+        elif (isinstance(cell, TrainCell) and cell.started
+              and (lost := RunDir(cell.out).evaluations_without_state()) > 1):
             state = f"refused, {lost} evaluations without their state.safetensors (a copy of a run's small files?)"
         elif isinstance(cell, TrainCell) and cell.started:
-            done = _updates_done(cell.out)
+            done = RunDir(cell.out).last_update()
             state = "started" if done is None else f"started, {done} of {cell.config.updates} updates"
         else:
             state = "to do"

@@ -1,14 +1,14 @@
-"""Selection of the best actions: eq. (4), eq. (5) and the naive baselines of §5.1 (docs/design.md §4.4)."""
+"""The selection rules: eq. (4), eq. (5) and the naive baselines of §5.1, and the weights of weighted
+imitation (docs/design.md §4.4)."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from bail.errors import ConfigError
-
-RULES = ("border", "td", "highest", "recent", "all")  # the selection rules
 
 
 def _top_k(score: np.ndarray, fraction: float, overwrite: bool = False) -> np.ndarray:
@@ -40,6 +40,31 @@ def border_score(returns, values, xp=np):
     return xp.where(V > 0, ratio, xp.where(V < 0, 2.0 - ratio, at_zero))
 
 
+def _border(returns, values, fraction, **_) -> np.ndarray:
+    return _top_k(border_score(returns, values), fraction, overwrite=True)
+
+
+def _td(values, rewards, next_values, terminals, gamma, x, **_) -> np.ndarray:
+    V = np.asarray(values, np.float64)
+    target = (np.asarray(rewards, np.float64)
+              + gamma * np.asarray(next_values, np.float64) * (1.0 - np.asarray(terminals, np.float64)))
+    return target > V - (1.0 - x) * np.abs(V)
+
+
+def _highest(returns, fraction, **_) -> np.ndarray:
+    return _top_k(np.asarray(returns, np.float64), fraction)
+
+
+def _recent(returns, fraction, **_) -> np.ndarray:
+    m = len(returns)
+    mask = np.zeros(m, bool)
+    mask[m - math.ceil(fraction * m):] = True
+    return mask
+
+
+RULES: dict[str, Callable[..., np.ndarray]] = {"border": _border, "td": _td, "highest": _highest, "recent": _recent}
+
+
 def select(rule: str, returns=None, values=None, fraction: float = 0.25, rewards=None,
            next_values=None, terminals=None, gamma: float = 0.99, x: float = 0.96) -> np.ndarray:
     """Boolean mask of the state–action pairs to imitate.
@@ -50,29 +75,14 @@ def select(rule: str, returns=None, values=None, fraction: float = 0.25, rewards
       ``> V − (1 − x)·|V|`` so that for V ≤ 0, too, it keeps the targets within (1 − x)·|V| below V
       (the same for V > 0).
     - ``highest``: the top ⌈p·m⌉ pairs by G. ``recent``: the last ⌈p·m⌉ pairs of the buffer.
-    - ``all``: every pair (plain behavioural cloning).
     ``values`` should already be clipped (``Envelope.clipped_values``).
     """
     if rule not in RULES:
         raise ConfigError(f"unknown selection rule {rule!r}; choose from {', '.join(RULES)}")
     if not 0.0 < fraction <= 1.0:
         raise ConfigError(f"selection fraction must be in (0, 1], got {fraction}")
-    if rule == "border":
-        return _top_k(border_score(returns, values), fraction, overwrite=True)
-    if rule == "td":
-        V = np.asarray(values, np.float64)
-        target = (np.asarray(rewards, np.float64)
-                  + gamma * np.asarray(next_values, np.float64) * (1.0 - np.asarray(terminals, np.float64)))
-        return target > V - (1.0 - x) * np.abs(V)
-    if rule == "highest":
-        return _top_k(np.asarray(returns, np.float64), fraction)
-    m = len(returns if returns is not None else values)
-    mask = np.zeros(m, bool)
-    if rule == "recent":
-        mask[m - math.ceil(fraction * m):] = True
-    else:
-        mask[:] = True
-    return mask
+    return RULES[rule](returns=returns, values=values, fraction=fraction, rewards=rewards, next_values=next_values,
+                       terminals=terminals, gamma=gamma, x=x)
 
 
 # Weighted imitation (paper §6, third avenue: "assign weights to the state-action pairs when

@@ -29,4 +29,5 @@ if __name__ == "__main__":
         futures = {pool.submit(run_cell, c): c for c in cells}
         for i, f in enumerate(as_completed(futures), 1):
             ok, summary, seconds = f.result()
-            print(f"[{i}/{len(cells)}] {futures[f].label}: {'' if ok else 'FAILED: '}{summary} ({seconds:.0f} s)", flush=True)
+            status = "" if ok else "FAILED: "
+            print(f"[{i}/{len(cells)}] {futures[f].label}: {status}{summary} ({seconds:.0f} s)", flush=True)
