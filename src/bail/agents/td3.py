@@ -80,6 +80,28 @@ def smoothed_target(critic_target: Critics, actor_target: Params, rew: jax.Array
     return jax.lax.stop_gradient(rew + gamma * (1.0 - done) * jnp.minimum(*twin_q(critic_target, next_obs, next_act)))
 
 
+def critic_step(critic: Critics, critic_opt: optax.OptState, obs: jax.Array, act: jax.Array, target: jax.Array,
+                critic_tx: optax.GradientTransformation) -> tuple[Critics, optax.OptState, jax.Array]:
+    """One optimiser step of the twin critics on :func:`twin_critic_loss` towards the target y:
+    (critics, optimiser state, loss). TD3's and TD3+BC's critic update."""
+    loss, grads = jax.value_and_grad(twin_critic_loss)(critic, obs, act, target)
+    updates, critic_opt = critic_tx.update(grads, critic_opt, critic)
+    return optax.apply_updates(critic, updates), critic_opt, loss
+
+
+def delayed_step(actor_loss, actor: Params, actor_opt: optax.OptState, actor_target: Params, critic: Critics,
+                 critic_target: Critics, actor_tx: optax.GradientTransformation, tau: float):
+    """TD3's delayed update: one optimiser step of the actor on ``actor_loss(actor) -> (loss, aux)``,
+    then both targets move τ towards the live networks. Returns (actor, actor target, critic
+    target, actor optimiser state, loss, aux). TD3's actor loss is −Q1(s, μ(s)), TD3+BC's adds
+    its imitation term."""
+    (loss, aux), grads = jax.value_and_grad(actor_loss, has_aux=True)(actor)
+    updates, actor_opt = actor_tx.update(grads, actor_opt, actor)
+    actor = optax.apply_updates(actor, updates)
+    return (actor, soft_update(actor_target, actor, tau), soft_update(critic_target, critic, tau), actor_opt,
+            loss, aux)
+
+
 # --- TD3 ------------------------------------------------------------------------------------------
 
 class TD3State(NamedTuple):
@@ -116,12 +138,10 @@ def update_many(state: TD3State, replay: Replay, size: jax.Array, n: jax.Array, 
 
     def delayed(args):
         actor, critic, actor_target, critic_target, actor_opt, obs = args
-        actor_loss, grads = jax.value_and_grad(
-            lambda a: -jnp.mean(twin_q(critic, obs, actor_apply(a, obs, low, high))[0]))(actor)
-        updates, actor_opt = actor_tx.update(grads, actor_opt, actor)
-        actor = optax.apply_updates(actor, updates)
-        return (actor, soft_update(actor_target, actor, config.tau),
-                soft_update(critic_target, critic, config.tau), actor_opt, actor_loss)
+        *moved, actor_loss, _ = delayed_step(
+            lambda a: (-jnp.mean(twin_q(critic, obs, actor_apply(a, obs, low, high))[0]), ()),
+            actor, actor_opt, actor_target, critic, critic_target, actor_tx, config.tau)
+        return (*moved, actor_loss)
 
     def skipped(args):
         actor, _, actor_target, critic_target, actor_opt, _ = args
@@ -139,9 +159,7 @@ def update_many(state: TD3State, replay: Replay, size: jax.Array, n: jax.Array, 
         target = smoothed_target(state.critic_target, state.actor_target, rew, next_obs, done, noise, low, high,
                                  config.gamma)
 
-        critic_loss, grads = jax.value_and_grad(twin_critic_loss)(state.critic, obs, act, target)
-        updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
-        critic = optax.apply_updates(state.critic, updates)
+        critic, critic_opt, critic_loss = critic_step(state.critic, state.critic_opt, obs, act, target, critic_tx)
 
         step = state.step + 1
         do_actor = step % config.policy_delay == 0

@@ -34,14 +34,22 @@ import numpy as np
 import optax
 
 from bail.agents.ddpg import actor_apply
-from bail.agents.td3 import Critics, init_twin_critic, smoothed_target, smoothing_noise, twin_critic_loss, twin_q
+from bail.agents.td3 import (
+    Critics,
+    critic_step,
+    delayed_step,
+    init_twin_critic,
+    smoothed_target,
+    smoothing_noise,
+    twin_q,
+)
 from bail.algos.bail import ALIASES, RETURNS, SMALL_ENVELOPE, envelope_cost, fit_for
 from bail.algos.registry import Algorithm, register
 from bail.config import check_minibatch, check_ranges
 from bail.errors import ConfigError
 from bail.loop import Program
 from bail.memory import to_device
-from bail.nets import Params, Policy, init_mlp, obs_stats, soft_update, to_numpy
+from bail.nets import Params, Policy, init_mlp, obs_stats, to_numpy
 from bail.selection.pipeline import SelectionConfig, select_pairs
 
 
@@ -152,12 +160,10 @@ def td3bc_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nda
         def actor_step(args):
             state, critic, idx, k = args
             imitated = idx if same_pairs else chosen[jax.random.randint(k, (n_batch,), 0, chosen.shape[0])]
-            (_, (bc, q)), grads = jax.value_and_grad(actor_loss, has_aux=True)(
-                state.actor, critic, x[idx], x[imitated], a[imitated], lo, hi, config.alpha)
-            upd, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
-            actor = optax.apply_updates(state.actor, upd)
-            return (actor, soft_update(state.actor_target, actor, config.tau),
-                    soft_update(state.critic_target, critic, config.tau), actor_opt, bc, q)
+            *moved, _, (bc, q) = delayed_step(
+                lambda actor: actor_loss(actor, critic, x[idx], x[imitated], a[imitated], lo, hi, config.alpha),
+                state.actor, state.actor_opt, state.actor_target, critic, state.critic_target, actor_tx, config.tau)
+            return (*moved, bc, q)
 
         def no_actor_step(args):
             state, _, _, _ = args
@@ -170,9 +176,7 @@ def td3bc_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nda
             noise = smoothing_noise(k_noise, (n_batch, act_dim), config.policy_noise, config.noise_clip, half)
             y = smoothed_target(state.critic_target, state.actor_target, r[idx], x_next[idx], d[idx], noise,
                                 lo, hi, config.gamma)
-            c_loss, grads = jax.value_and_grad(twin_critic_loss)(state.critic, x[idx], a[idx], y)
-            upd, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
-            critic = optax.apply_updates(state.critic, upd)
+            critic, critic_opt, c_loss = critic_step(state.critic, state.critic_opt, x[idx], a[idx], y, critic_tx)
             count = state.step + 1
             takes = count % config.policy_delay == 0
             actor, actor_target, critic_target, actor_opt, bc, q = jax.lax.cond(
