@@ -47,7 +47,7 @@ class Evaluations:
             self.done = state.update
             self.metrics, self.timings = self.run.metrics(state.update), self.run.timings(state.update)
             if len(self.metrics) != -(-state.update // self.config.eval_every):
-                raise CheckpointError(f"{self.run.path / 'metrics.csv'}: rows do not match the saved state")
+                raise CheckpointError(f"{self.run.metrics_file}: rows do not match the saved state")
             if self.timings:
                 try:
                     spent = float(self.timings[-1]["wall_time_s"])

@@ -45,6 +45,11 @@ class RunDir:
         return self.path / "config.json"
 
     @property
+    def metrics_file(self) -> Path:
+        """metrics.csv: one row per evaluation."""
+        return self.path / "metrics.csv"
+
+    @property
     def state_file(self) -> Path:
         """state.safetensors: the training state after the last evaluation."""
         return self.path / "state.safetensors"
@@ -134,7 +139,7 @@ class RunDir:
 
     def metrics(self, upto: int | None = None) -> list[dict[str, str]]:
         """The rows of metrics.csv with update ≤ ``upto`` (all when None; none without the file)."""
-        return self._rows("metrics.csv", upto) if (self.path / "metrics.csv").exists() else []
+        return self._rows("metrics.csv", upto) if self.metrics_file.exists() else []
 
     def timings(self, upto: int | None = None) -> list[dict[str, str]]:
         """The rows of timings.csv with update ≤ ``upto`` (all when None; none without the file)."""
@@ -142,7 +147,7 @@ class RunDir:
 
     def write_metrics(self, rows: list[dict], fields: tuple[str, ...]) -> None:
         """Write metrics.csv: ``rows`` under the columns ``fields``."""
-        write_text(self.path / "metrics.csv", _csv(rows, fields))
+        write_text(self.metrics_file, _csv(rows, fields))
 
     def write_timings(self, rows: list[dict]) -> None:
         """Write timings.csv: each evaluation's update and wall-clock seconds."""
@@ -155,7 +160,7 @@ class RunDir:
             return (np.array([int(r["update"]) for r in rows], np.int64),
                     np.array([float(r["return_mean"]) for r in rows]))
         except (ValueError, KeyError, TypeError) as e:
-            raise CheckpointError(f"{self.path / 'metrics.csv'}: unreadable ({type(e).__name__}: {e})") from None
+            raise CheckpointError(f"{self.metrics_file}: unreadable ({type(e).__name__}: {e})") from None
 
     def last_update(self) -> int | None:
         """The last update metrics.csv records, None when it records none or is unreadable."""

@@ -199,10 +199,12 @@ def table_titles() -> dict[str, str]:
 
 def default_out(dataset: str | None, algo: str, seed: int) -> Path:
     """The run directory of a run without --out: runs/<dataset>-<algo>-s<seed>, numbered on when taken."""
+    from bail.rundir import RunDir
+
     stem = "shipped" if dataset is None else Path(dataset.replace("minari:", "")).stem
     base = Path("runs") / f"{stem}-{algo}-s{seed}"
     out, i = base, 1
-    while (out / "config.json").exists():
+    while RunDir(out).started:
         out, i = Path(f"{base}-{i}"), i + 1
     return out
 

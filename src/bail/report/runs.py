@@ -39,12 +39,12 @@ def read_evaluations(run_dir: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     of ``metrics.csv``; ConfigError for a directory that is not a readable run."""
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir}: no such directory")
-    if not (run_dir / "config.json").exists():
+    run = RunDir(run_dir)
+    if not run.started:
         raise ConfigError(f"{run_dir}: not a run directory (no config.json); give a sweep directory, with its "
                           "runs/, or run directories of bail train")
-    if not (run_dir / "metrics.csv").exists():
+    if not run.metrics_file.exists():
         raise ConfigError(f"{run_dir}: the run has no evaluation yet (no metrics.csv)")
-    run = RunDir(run_dir)
     try:
         return (run.stored(), *run.evaluations())
     except BailError as e:
@@ -54,8 +54,7 @@ def read_evaluations(run_dir: Path) -> tuple[dict, np.ndarray, np.ndarray]:
 def read_runs(exp: Path) -> list[Run]:
     """The finished, evaluated runs under ``exp/runs/<batch>/<algo>/s<seed>``, sorted."""
     runs = []
-    for metrics in sorted(exp.glob("runs/*/*/s*/metrics.csv")):
-        run_dir = metrics.parent
+    for run_dir in sorted(d for d in exp.glob("runs/*/*/s*") if RunDir(d).metrics_file.exists()):
         config, updates, returns = read_evaluations(run_dir)
         try:
             if not len(updates) or updates[-1] < int(config["updates"]):
