@@ -71,7 +71,7 @@ def test_the_flop_counts_are_positive():
 
 
 @pytest.mark.parametrize("script, library", [("torch_reference.py", "torch"), ("d3rlpy_reference.py", "d3rlpy"),
-                                             ("d3rlpy_offline.py", "d3rlpy")])
+                                             ("d3rlpy_offline.py", "d3rlpy"), ("reference_ddpg.py", "torch")])
 def test_the_reference_benchmarks_run_where_their_library_is(script, library, tmp_path):
     if importlib.util.find_spec(library) is None:
         pytest.skip(f"{library} is not installed here (bench/{script} runs in its own venv)")
