@@ -383,3 +383,22 @@ def test_budget_check_finds_the_pairs_that_swap_by_hand(tmp_path, script):
         r = script("experiments/budget_check.py", *args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
         assert r.stderr.startswith("budget_check: ")
+
+
+def test_ddpg_reference_tables_both_codes_from_their_files(tmp_path, script):
+    # a reference run's JSON and a bail batch (its attributes); the figures by hand
+    ref = {"eval_steps": [5000, 10000], "eval_returns": [10.0, 30.0], "final_policy_mean": 30.0,
+           "final_policy_std": 0.0}
+    (tmp_path / "reference-Hopper-v5-s0.json").write_text(json.dumps(ref))
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(11, 11)).astype(np.float32)
+    save_batch(Batch(obs[:-1], np.zeros((10, 3), np.float32), np.ones(10, np.float32), obs[1:], np.zeros(10, bool),
+                     np.zeros(10, bool), {"env_id": "Hopper-v5", "eval_steps": [5000, 10000, 15000],
+                                          "eval_returns": [1.0, 2.0, 6.0], "final_policy_mean": 6.0,
+                                          "final_policy_std": 0.0}), tmp_path / "bail-Hopper-v5-s0.h5")
+    script("experiments/ddpg_reference.py", tmp_path, check=True)
+    rows = (tmp_path / "table.md").read_text().splitlines()[2:]
+    assert rows == ["| Hopper-v5 | 0 | bail | 6.0 ± 0.0 | 3.0 | 3 |",
+                    "| Hopper-v5 | 0 | reference | 30.0 ± 0.0 | 20.0 | 2 |"]
+    assert (tmp_path / "curves.png").stat().st_size > 0
+    assert script("experiments/ddpg_reference.py", tmp_path / "none").returncode == 2
