@@ -85,15 +85,11 @@ class Variant:
     seeds: tuple[int, ...] | None = None  # training seeds of this variant; None: the sweep's seeds
     overrides: dict[str, Any] = field(default_factory=dict)  # its TrainConfig keys, nested (aliases expanded)
 
-    def settings(self) -> dict[str, Any]:
-        """The variant's TrainConfig keys as one nested table."""
-        return self.overrides
-
     def train_config(self, shared: dict[str, Any]) -> TrainConfig:
         """The configuration of this variant's cells: its algorithm's defaults, the settings of
         the sweep's [train] table ``shared`` that its algorithm reads, then its own settings."""
         return configure((_read_by(shared, self.algo), "[train]"),
-                         ({**self.settings(), "algo": self.algo}, f"[variants.{self.name}]"))
+                         ({**self.overrides, "algo": self.algo}, f"[variants.{self.name}]"))
 
 
 @dataclass(frozen=True)
