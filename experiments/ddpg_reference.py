@@ -4,7 +4,8 @@
 
 ``DIR`` holds, per task and seed, ``reference-<env>-s<seed>.json`` (bench/reference_ddpg.py) and
 ``bail-<env>-s<seed>.json`` (a batch's attributes, ``bail info --json BATCH``'s ``attrs``, or the
-batch file ``bail-<env>-s<seed>.h5`` itself, whose attributes are read). Writes ``table.md`` (each
+batch file ``bail-<env>-s<seed>.h5`` itself, whose attributes are read), and ``bail-torch-...``
+for bail's collections with ``--ddpg-output-init torch``. Writes ``table.md`` (each
 run's final-policy figure, the mean of the evaluations over the last 10 % of the steps, and the
 mean over all its evaluations, the area under its curve) and ``curves.png`` (one panel per task,
 each run's evaluations against the steps) into ``--out`` (default ``DIR``).
@@ -23,7 +24,9 @@ from bail.data.io import batch_header
 from bail.errors import BailError
 from bail.files import write_text
 
-NAME = re.compile(r"^(reference|bail)-(.+)-s(\d+)\.(json|h5)$")
+STYLE = {"bail": ("-", "bail"), "bail-torch": (":", "bail, --ddpg-output-init torch"),
+         "reference": ("--", "authors' code")}
+NAME = re.compile(r"^(reference|bail-torch|bail)-(.+)-s(\d+)\.(json|h5)$")
 
 
 def read_runs(folder: Path) -> dict[tuple[str, str, int], dict]:
@@ -55,7 +58,7 @@ def table(runs: dict[tuple[str, str, int], dict]) -> str:
 
 
 def plot(runs: dict[tuple[str, str, int], dict], path: Path) -> None:
-    """One panel per task: every run's evaluations against the steps, bail's solid, the reference's dashed."""
+    """One panel per task: every run's evaluations against the steps, a line style per code (STYLE)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -65,8 +68,8 @@ def plot(runs: dict[tuple[str, str, int], dict], path: Path) -> None:
     for ax, env in zip(axes[0], envs):
         for (code, env_id, seed), a in sorted(runs.items()):
             if env_id == env:
-                ax.plot(np.asarray(a["eval_steps"]) / 1000, a["eval_returns"], "-" if code == "bail" else "--",
-                        color=f"C{seed}", label=f"{'bail' if code == 'bail' else 'authors’ code'}, seed {seed}")
+                ax.plot(np.asarray(a["eval_steps"]) / 1000, a["eval_returns"], STYLE[code][0], color=f"C{seed}",
+                        label=f"{STYLE[code][1]}, seed {seed}")
         ax.set(title=f"DDPG, σ 0.5: {env}", xlabel="steps (thousands)", ylabel="return (10 episodes)")
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -3,6 +3,7 @@
 import json
 import os
 import platform
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -135,6 +136,7 @@ def test_collect_buffer_order_and_flags(tiny_batch):
 
 def test_collect_attrs(tiny_batch, tmp_path):
     a = tiny_batch.attrs
+    assert "ddpg_output_init" not in a  # the default is recorded as the collections before it were
     for key, value in dict(env_id="Hopper-v5", agent="ddpg", noise=0.5, seed=0, steps=800,
                            start_steps=300).items():
         assert a[key] == value
@@ -162,3 +164,24 @@ def test_final_policy_stats_uses_the_last_tenth():
 def test_collect_rejects_bad_config():
     with pytest.raises(ConfigError):
         CollectConfig(steps=0)
+
+
+def test_torch_output_init_draws_the_last_layers_as_pytorch_does():
+    # PyTorch's nn.Linear default: weights and biases uniform(±1/√fan_in); fan_in 300 for both last layers
+    small, torch_like = (DDPG(OBS_DIM, LOW, HIGH, capacity=10, config=DDPGConfig(out_init=init)) for init in (3e-3, None))
+    bound = 1 / np.sqrt(300)
+    for params in (torch_like.state.actor[-1], torch_like.state.critic[-1]):
+        w = np.abs(np.asarray(params["w"]))
+        assert w.max() <= bound and w.max() > 0.9 * bound  # ~300·act_dim draws reach near the bound
+    for params in (small.state.actor[-1], small.state.critic[-1]):
+        assert np.abs(np.asarray(params["w"])).max() <= 3e-3
+
+
+def test_collect_records_a_torch_output_init_and_refuses_it_for_other_agents():
+    with small_agents():
+        batch = collect(replace(TINY, steps=400, ddpg_output_init="torch"), progress=False)
+    assert batch.attrs["ddpg_output_init"] == "torch"
+    with pytest.raises(ConfigError, match="setting of the ddpg agent"):
+        CollectConfig(agent="sac", ddpg_output_init="torch")
+    with pytest.raises(ConfigError, match="ddpg_output_init must be one of"):
+        CollectConfig(ddpg_output_init="big")

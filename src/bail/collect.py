@@ -20,14 +20,14 @@ continue its RNG) and the evaluation envs with ``seed + 100 + i`` at every evalu
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 import bail
-from bail.agents import make_agent
+from bail.agents import DDPGConfig, make_agent
 from bail.config import check_ranges
 from bail.data.batch import Batch
 from bail.data.io import save_batch
@@ -38,6 +38,7 @@ from bail.files import check_writable
 from bail.host import host
 from bail.nets import load_tensors, save_tensors
 
+OUTPUT_INITS = ("small", "torch")  # CollectConfig.ddpg_output_init
 EVAL_SEED_OFFSET = 100  # evaluation envs use seed + 100 + i, as in Fujimoto et al.'s TD3/DDPG code
 
 
@@ -57,6 +58,9 @@ class CollectConfig:
             evaluate every 5 000 steps
         eval_episodes: episodes per evaluation; docs/design.md §4.8: 10 deterministic episodes
         final_fraction: docs/design.md §4.8: final-policy stats over the last 10 % of training
+        ddpg_output_init: DDPG's output layers: small, uniform(±3e-3) (Lillicrap et al. 2016 §7) |
+            torch, PyTorch's default uniform(±1/√fan-in), as the code that made the paper's batches
+            (lanyavik/BAIL 22ca5e6 DDPG_col.py; docs/design.md §4.8)
     """
 
     env_id: str = "Hopper-v5"
@@ -68,10 +72,16 @@ class CollectConfig:
     eval_every: int = 5000
     eval_episodes: int = 10
     final_fraction: float = 0.1
+    ddpg_output_init: str = field(default="small", metadata={"choices": OUTPUT_INITS})
 
     def __post_init__(self) -> None:
         check_ranges(self, positive=("steps", "eval_every", "eval_episodes"), nonnegative=("noise", "start_steps"),
                      unit=("final_fraction",))
+        if self.ddpg_output_init not in OUTPUT_INITS:
+            raise ConfigError(f"ddpg_output_init must be one of {', '.join(OUTPUT_INITS)}, "
+                              f"got {self.ddpg_output_init!r}")
+        if self.agent != "ddpg" and self.ddpg_output_init != "small":
+            raise ConfigError(f"ddpg_output_init is a setting of the ddpg agent, not of {self.agent}")
 
 
 def final_policy_stats(eval_steps: list[int], eval_returns: list[float], steps: int,
@@ -107,7 +117,8 @@ def collect(config: CollectConfig = CollectConfig(), progress: bool = True,
     obs_dim, low, high = env_spaces(config.env_id)
     env = make_env(config.env_id)
     chunk = int(env.spec.max_episode_steps or 1000) if env.spec is not None else 1000
-    agent = make_agent(config.agent, obs_dim, low, high, capacity=config.steps, seed=config.seed, chunk=chunk)
+    agent = make_agent(config.agent, obs_dim, low, high, capacity=config.steps, seed=config.seed, chunk=chunk,
+                       config=DDPGConfig(out_init=None) if config.ddpg_output_init == "torch" else None)
     c = config
     if c.start_steps is None:  # the agent's default; the batch and the checkpoint record the number
         c = replace(c, start_steps=agent.start_steps)
@@ -193,16 +204,18 @@ def _train_on_episode(agent, buf: dict[str, np.ndarray], ep: slice) -> None:
 
 
 def _batch_attrs(c: CollectConfig, eval_steps: list[int], eval_returns: list[float]) -> dict:
-    """The recorded batch's attrs: the configuration, the evaluations and the final-policy figure,
-    bail's version and the host."""
+    """The recorded batch's attrs: the configuration (``ddpg_output_init`` where it is not the
+    default, so that a default collection's attrs are those of the collections before it), the
+    evaluations and the final-policy figure, bail's version and the host."""
     assert c.start_steps is not None  # collect() fills in the agent's default
     final_mean, final_std = final_policy_stats(eval_steps, eval_returns, c.steps, c.final_fraction)
     return {
         "env_id": c.env_id, "agent": c.agent, "noise": float(c.noise), "seed": int(c.seed),
         "steps": int(c.steps), "start_steps": int(c.start_steps), "eval_every": int(c.eval_every),
-        "eval_episodes": int(c.eval_episodes), "final_policy_mean": final_mean,
-        "final_policy_std": final_std, "eval_steps": eval_steps, "eval_returns": eval_returns,
-        "version": bail.__version__, "host": host(),
+        "eval_episodes": int(c.eval_episodes),
+        **({} if c.ddpg_output_init == "small" else {"ddpg_output_init": c.ddpg_output_init}),
+        "final_policy_mean": final_mean, "final_policy_std": final_std, "eval_steps": eval_steps,
+        "eval_returns": eval_returns, "version": bail.__version__, "host": host(),
     }
 
 

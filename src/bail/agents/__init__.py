@@ -52,14 +52,16 @@ AGENTS: dict[str, type] = {"ddpg": DDPG, "sac": SAC, "td3": TD3}
 
 
 def make_agent(name: str, obs_dim: int, act_low: np.ndarray, act_high: np.ndarray, capacity: int,
-               seed: int = 0, chunk: int = 1000) -> Agent:
-    """A new agent with default hyper-parameters and a replay buffer of ``capacity`` transitions;
-    an unknown name raises ConfigError."""
+               seed: int = 0, chunk: int = 1000, config=None) -> Agent:
+    """A new agent with a replay buffer of ``capacity`` transitions and the hyper-parameters
+    ``config`` (its config class; None: the defaults); an unknown name raises ConfigError."""
     try:
         cls = AGENTS[name]
     except KeyError:
         raise ConfigError(f"unknown behaviour agent {name!r}; choose from {sorted(AGENTS)}") from None
-    return cls(obs_dim, act_low, act_high, capacity, seed=seed, chunk=chunk)
+    if config is None:
+        return cls(obs_dim, act_low, act_high, capacity, seed=seed, chunk=chunk)
+    return cls(obs_dim, act_low, act_high, capacity, seed=seed, config=config, chunk=chunk)
 
 
 __all__ = ["AGENTS", "DDPG", "SAC", "TD3", "Agent", "DDPGConfig", "ReplayBuffer", "SACConfig", "TD3Config",

@@ -41,7 +41,7 @@ class DDPGConfig:
     gamma: float = 0.99  # Lillicrap §7
     tau: float = 0.005  # docs/design.md §4.8 (Fujimoto et al.'s DDPG code; the paper used 0.001)
     batch_size: int = 100  # docs/design.md §4.8 (Fujimoto et al.'s DDPG code; the paper used 64)
-    out_init: float = 3e-3  # Lillicrap §7: final layers uniform(±3e-3)
+    out_init: float | None = 3e-3  # Lillicrap §7: final layers uniform(±3e-3); None: PyTorch's default
 
 
 class DDPGState(NamedTuple):
@@ -57,7 +57,7 @@ class DDPGState(NamedTuple):
 
 
 def init_critic(key: jax.Array, obs_dim: int, act_dim: int, hidden: tuple[int, int],
-                out_init: float) -> Params:
+                out_init: float | None) -> Params:
     """Critic layers: state → h1, [h1, action] → h2 → 1 (action joined at the second layer)."""
     k1, k2 = jax.random.split(key)
     return init_mlp(k1, [obs_dim, hidden[0]]) + init_mlp(k2, [hidden[0] + act_dim, hidden[1], 1],
