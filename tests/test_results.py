@@ -64,3 +64,9 @@ def test_run_files_under_docs_results_are_not_ignored():
     ignored = subprocess.run(["git", "check-ignore", "--no-index", *paths], cwd=ROOT, capture_output=True, text=True)
     assert ignored.stdout == "", f"ignored by .gitignore: {ignored.stdout}"
     assert subprocess.run(["git", "check-ignore", "-q", "--no-index", "runs/x/metrics.csv"], cwd=ROOT).returncode == 0
+
+
+def test_committed_ddpg_reference_table_regenerates_byte_for_byte(tmp_path, script):
+    results = ROOT / "docs" / "results" / "ddpg_reference"
+    script("experiments/ddpg_reference.py", results / "runs", "--out", tmp_path, check=True)
+    assert (tmp_path / "table.md").read_bytes() == (results / "table.md").read_bytes()
