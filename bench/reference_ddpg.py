@@ -98,7 +98,6 @@ def main() -> None:
     def act(observations: np.ndarray) -> np.ndarray:
         with torch.no_grad():
             return policy.actor(torch.as_tensor(np.asarray(observations, np.float32))).numpy()
-    act.obs_dim = state_dim  # type: ignore[attr-defined]
 
     eval_steps, eval_returns, tic = [], [], time.perf_counter()
     episode_timesteps = 0

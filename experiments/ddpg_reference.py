@@ -3,8 +3,8 @@
     python experiments/ddpg_reference.py DIR [--out DIR]
 
 ``DIR`` holds, per task and seed, ``reference-<env>-s<seed>.json`` (bench/reference_ddpg.py) and
-``bail-<env>-s<seed>.json`` (a batch's attributes, ``bail info --json BATCH``'s ``attrs``, or the
-batch file ``bail-<env>-s<seed>.h5`` itself, whose attributes are read), and ``bail-torch-...``
+``bail-<env>-s<seed>.json`` (a batch's attributes as JSON, or the batch file
+``bail-<env>-s<seed>.h5`` itself, whose attributes are read), and ``bail-torch-...``
 for bail's collections with ``--ddpg-output-init torch``. Writes ``table.md`` (each
 run's final-policy figure, the mean of the evaluations over the last 10 % of the steps, and the
 mean over all its evaluations, the area under its curve) and ``curves.png`` (one panel per task,
@@ -26,6 +26,7 @@ from bail.files import write_text
 
 STYLE = {"bail": ("-", "bail"), "bail-torch": (":", "bail, --ddpg-output-init torch"),
          "reference": ("--", "authors' code")}
+FIELDS = ("eval_steps", "eval_returns", "final_policy_mean", "final_policy_std")  # what a run file must hold
 NAME = re.compile(r"^(reference|bail-torch|bail)-(.+)-s(\d+)\.(json|h5)$")
 
 
@@ -41,7 +42,10 @@ def read_runs(folder: Path) -> dict[tuple[str, str, int], dict]:
         if (code, env_id, seed) in runs:
             continue
         attrs = json.loads(path.read_text()) if suffix == "json" else batch_header(path)[0]
-        runs[code, env_id, seed] = attrs.get("attrs", attrs)
+        missing = [k for k in FIELDS if k not in attrs]
+        if missing:
+            raise KeyError(f"{path.name} has no {', '.join(missing)}")
+        runs[code, env_id, seed] = attrs
     return runs
 
 

@@ -402,3 +402,5 @@ def test_ddpg_reference_tables_both_codes_from_their_files(tmp_path, script):
                     "| Hopper-v5 | 0 | reference | 30.0 ± 0.0 | 20.0 | 2 |"]
     assert (tmp_path / "curves.png").stat().st_size > 0
     assert script("experiments/ddpg_reference.py", tmp_path / "none").returncode == 2
+    (tmp_path / "reference-Hopper-v5-s1.json").write_text(json.dumps({"eval_steps": [5000]}))  # no returns
+    assert script("experiments/ddpg_reference.py", tmp_path).returncode == 2
