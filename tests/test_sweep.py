@@ -380,3 +380,18 @@ def test_second_half_trend_is_the_fitted_line_over_the_second_half():
     assert second_half_trend(updates, np.array([100.0, 0.0, 5.0, 4.0, 8.0, 0.0]))[0] == pytest.approx(-6.0)
     assert second_half_trend(updates, np.array([0.0, 0.0, 0.0, 7.0, 7.0, 7.0]))[0] == pytest.approx(0.0, abs=1e-9)
     assert second_half_trend(np.array([5, 10]), np.array([3.0, 9.0]))[0] == 0.0  # one evaluation after half
+
+
+def test_a_batch_entry_passes_the_ddpg_output_initialisation_and_names_the_batch_by_it(tmp_path):
+    sweep = sweep_from_spec({"algos": ["bc"], "batches": [
+        {"env": "Hopper-v5", "steps": 300, "ddpg_output_init": "torch", "seeds": [1]},
+        {"env": "Hopper-v5", "steps": 300, "seeds": [1]}]}, tmp_path)
+    torch_cell, default_cell = sweep.collect
+    assert torch_cell.config.ddpg_output_init == "torch" and default_cell.config.ddpg_output_init == "small"
+    assert (torch_cell.batch, default_cell.batch) == ("Hopper-v5-ddpg-sigma0.5-torch-b1", "Hopper-v5-ddpg-sigma0.5-b1")
+    with pytest.raises(ConfigError, match="ddpg_output_init is a setting of the ddpg agent"):
+        sweep_from_spec({"algos": ["bc"], "batches": [{"env": "Hopper-v5", "agent": "td3",
+                                                       "ddpg_output_init": "torch"}]}, tmp_path)
+    with pytest.raises(ConfigError, match="takes no collection keys"):
+        sweep_from_spec({"algos": ["bc"], "batches": [{"env": "Hopper-v5", "dataset": "shipped",
+                                                       "ddpg_output_init": "torch"}]}, tmp_path)

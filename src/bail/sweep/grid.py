@@ -30,6 +30,7 @@ Example (``experiments/quick.toml``)::
     noise = 0.5
     steps = 200000
     seeds = [0]                                   # one batch per seed
+    # ddpg_output_init = "torch"                  # as bail collect --ddpg-output-init; the name gains -torch
 
     [[batches]]                                   # an existing file ("shipped" = the packaged batch)
     env = "Hopper-v5"                             # or minari:<id>; paths are relative to the
@@ -73,7 +74,8 @@ def _read_by(table: dict[str, Any], algo: str, prefix: str = "") -> dict[str, An
     return out
 
 
-BATCH_KEYS = ("env", "agent", "noise", "steps", "seeds", "start_steps", "dataset", "name")
+COLLECT_KEYS = ("agent", "noise", "steps", "seeds", "start_steps", "ddpg_output_init")
+BATCH_KEYS = ("env", *COLLECT_KEYS, "dataset", "name")
 
 
 @dataclass(frozen=True)
@@ -158,7 +160,8 @@ def _batch_name(b: dict[str, Any], seed: int | None) -> str:
         return str(b["name"]) + ("" if seed is None else f"-b{seed}")
     if seed is None:
         return f"{b['env']}-{Path(str(b['dataset'])).stem}"
-    return f"{b['env']}-{b.get('agent', 'ddpg')}-sigma{b.get('noise', 0.5)}-b{seed}"
+    init = b.get("ddpg_output_init", "small")
+    return f"{b['env']}-{b.get('agent', 'ddpg')}-sigma{b.get('noise', 0.5)}{'' if init == 'small' else '-' + init}-b{seed}"
 
 
 def _unique(name: str, taken: dict[str, str]) -> str:
@@ -261,7 +264,7 @@ def _batch_entries(b: Any, where: str, out: Path, sources: dict[str, str]
     if b.get("agent", "ddpg") not in AGENTS:
         raise ConfigError(f"{where}: agent must be one of {', '.join(AGENTS)}")
     if "dataset" in b:
-        if any(k in b for k in ("agent", "noise", "steps", "seeds", "start_steps")):
+        if any(k in b for k in COLLECT_KEYS):
             raise ConfigError(f"{where}: a dataset entry takes no collection keys")
         name = _unique(_batch_name(b, None), sources)
         dataset = str(b["dataset"])
@@ -281,7 +284,8 @@ def _batch_entries(b: Any, where: str, out: Path, sources: dict[str, str]
         try:
             config = CollectConfig(env_id=b["env"], agent=b.get("agent", "ddpg"), noise=float(b.get("noise", 0.5)),
                                    steps=int(b.get("steps", 1_000_000)), seed=int(seed),
-                                   start_steps=b.get("start_steps"))
+                                   start_steps=b.get("start_steps"),
+                                   ddpg_output_init=b.get("ddpg_output_init", "small"))
         except (TypeError, ValueError) as e:
             raise ConfigError(f"{where}: {e}") from None
         cells.append(CollectCell(name, config, batch_path))
