@@ -404,3 +404,63 @@ def test_ddpg_reference_tables_both_codes_from_their_files(tmp_path, script):
     assert script("experiments/ddpg_reference.py", tmp_path / "none").returncode == 2
     (tmp_path / "reference-Hopper-v5-s1.json").write_text(json.dumps({"eval_steps": [5000]}))  # no returns
     assert script("experiments/ddpg_reference.py", tmp_path).returncode == 2
+
+
+def lay_claims_run(sweep: Path, batch: str, variant: str, seed: int, returns: list[float]) -> None:
+    run = sweep / "runs" / batch / variant / f"s{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"updates": len(returns), "seed": seed,
+                                                 "resolved_env_id": batch.split("-")[0] + "-v5"}))
+    (run / "metrics.csv").write_text("update,return_mean,return_std\n"
+                                     + "".join(f"{u},{r},0.0\n" for u, r in enumerate(returns, 1)))
+    (run / "policy.safetensors").write_bytes(b"")
+
+
+def test_paper_claims_counts_the_batches_by_hand(tmp_path, script):
+    behaviour = {"Hopper-v5-ddpg-sigma0.5-b0": ("ddpg", 0.5, 1000.0, 100.0),
+                 "Hopper-v5-ddpg-sigma0.5-b1": ("ddpg", 0.5, 2000.0, 100.0),
+                 "Ant-v5-sac-sigma0.5-b0": ("sac", 0.5, 3000.0, 300.0),
+                 "HalfCheetah-v5-ddpg-sigma0.5-b0": ("ddpg", 0.5, 500.0, 50.0),
+                 "HalfCheetah-v5-ddpg-sigma0.1-b0": ("ddpg", 0.1, 800.0, 10.0)}
+    (tmp_path / "batches").mkdir()
+    for batch, (agent, noise, mean, std) in behaviour.items():
+        (tmp_path / "batches" / f"{batch}.json").write_text(json.dumps(
+            {"agent": agent, "noise": noise, "final_policy_mean": mean, "final_policy_std": std}))
+    # the last evaluation decides: BAIL, BCQ per batch (two seeds on Hopper b0)
+    lay_claims_run(tmp_path, "Hopper-v5-ddpg-sigma0.5-b0", "bail", 0, [0.0, 0.0, 0.0, 1200.0])
+    lay_claims_run(tmp_path, "Hopper-v5-ddpg-sigma0.5-b0", "bail", 1, [0.0, 0.0, 0.0, 1400.0])
+    for seed in (0, 1):
+        lay_claims_run(tmp_path, "Hopper-v5-ddpg-sigma0.5-b0", "bcq", seed, [1000.0] * 4)
+    for batch, bail, bcq in (("Hopper-v5-ddpg-sigma0.5-b1", 2000.0, 1950.0), ("Ant-v5-sac-sigma0.5-b0", 3100.0, 2000.0),
+                             ("HalfCheetah-v5-ddpg-sigma0.5-b0", 600.0, 500.0),
+                             ("HalfCheetah-v5-ddpg-sigma0.1-b0", 700.0, 800.0)):
+        lay_claims_run(tmp_path, batch, "bail", 0, [bail] * 4)
+        lay_claims_run(tmp_path, batch, "bcq", 0, [bcq] * 4)
+    script("experiments/paper_claims.py", tmp_path, check=True)
+    md = (tmp_path / "claims" / "claims.md").read_text()
+    # Hopper b0 1300 against 1000: +30.0 %; b1 2000 against 1950: +2.6 %, a tie; Ant +55.0 %
+    assert ("BAIL beats BCQ on 2 of 3 batches. Hopper: Hopper-v5 σ0.5-b0 +30.0 % (beats); Hopper-v5 σ0.5-b1 "
+            "+2.6 % (ties). Walker2d: no batch. Ant: Ant-v5 SAC σ0.5-b0 +55.0 % (beats). **does not hold**") in md
+    assert "BAIL beats BCQ on 1 of 1 HalfCheetah batches (the paper: 2 of 4)" in md
+    # the std over seeds, over the 4 evaluations: BAIL (0, 0, 0, 100) → 25, BCQ 0; in the second
+    # half (evaluations 3, 4) BAIL's seeds swing by std(0, 1200) = 600 and 700 → 650
+    assert "Hopper-v5 σ0.5-b0 25.0 against 0.0" in md and "Hopper-v5 σ0.5-b0 650.0 against 0.0" in md
+    # as well as the behaviour less its std: 1300 ≥ 900, 2000 ≥ 1900, 600 ≥ 450, 3100 ≥ 2700
+    assert "On 4 of 4 batches: " in md
+    # Table 1's averaging: Hopper (1300 + 2000) / 2 = 1650 against (1000 + 1950) / 2 = 1475 → +11.9 %;
+    # no Walker2d batch, so no verdict on "all four environments"
+    assert "Hopper +11.9 % (paper +65.9 %)" in md and "**not decided**" in md
+    # σ 0.1: BCQ 800 against BAIL 700, +14.3 %
+    assert ("BCQ beats BAIL on 1 of 1 σ 0.1 HalfCheetah batches (the paper: 3 of 4): HalfCheetah-v5 σ0.1-b0 "
+            "+14.3 % (beats). **holds**") in md
+    low, high = ((tmp_path / "claims" / f"sigma{s}" / "table1.md").read_text() for s in (0.1, 0.5))
+    assert "HalfCheetah-v5 | 800.0 ± 10.0 (1)" in low and "Hopper" not in low
+    assert "HalfCheetah-v5 | 500.0 ± 50.0 (1)" in high
+
+
+def test_paper_claims_refuses_in_one_line(tmp_path, script):
+    lay_claims_run(tmp_path, "Hopper-v5-ddpg-sigma0.5-b0", "bail", 0, [1.0, 2.0])
+    for args in ([tmp_path / "missing"], [tmp_path / "runs"], [tmp_path]):  # no dir; no runs; no batch JSON
+        r = script("experiments/paper_claims.py", *args)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert r.stderr.startswith("paper_claims: ")

@@ -161,7 +161,8 @@ def _batch_name(b: dict[str, Any], seed: int | None) -> str:
     if seed is None:
         return f"{b['env']}-{Path(str(b['dataset'])).stem}"
     init = b.get("ddpg_output_init", "small")
-    return f"{b['env']}-{b.get('agent', 'ddpg')}-sigma{b.get('noise', 0.5)}{'' if init == 'small' else '-' + init}-b{seed}"
+    tail = "" if init == "small" else f"-{init}"
+    return f"{b['env']}-{b.get('agent', 'ddpg')}-sigma{b.get('noise', 0.5)}{tail}-b{seed}"
 
 
 def _unique(name: str, taken: dict[str, str]) -> str:
