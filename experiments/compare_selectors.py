@@ -8,14 +8,16 @@ return at the last evaluation (the paper's Table 1) and each run's mean over the
 training (steadier). Beside each, its relative difference from the reference variant on the same
 batch, (x − x_ref) / |x_ref|, then the mean of those differences over the batches and the worst.
 
-A variant is *recommended* over the reference when, on every batch of the sweep (those its
-``sweep.json`` names, or else those with runs), both have runs, its mean difference is at least
-+10 % and no batch's is below −10 % (the recommendation rule, our threshold). A variant is
+A variant is *recommended* over the reference by a figure when, on every batch of the sweep (those
+its ``sweep.json`` names, or else those with runs), both have runs, its mean difference is at least
++10 %, no batch's is below −10 % (the recommendation rule, our thresholds) and the 95 % bootstrap
+interval of the mean difference over batches and seeds (``bail.report.relative_difference``) lies
+above 0; and it is recommended when it is by both figures (the last section). A variant is
 *incomplete* while it or the reference lacks runs on a batch, or lacks a seed its ``sweep.json``
 gives it there (the variant's own ``seeds``, else the sweep's), so that no verdict rests on part of
 a cell's seeds.
-The verdict is given for each figure; the paper's convention, and the one the README names a
-selector by, is the last evaluation.
+The verdict is given for each figure, then on both: a user cannot pick a checkpoint offline, so
+the policy at the last evaluation must be as good as the steadier figure says.
 
 A curve that still rises or falls at the end is not a converged result. The third table gives,
 for every variant and batch, how much the seeds' mean curve still changes over the second half
@@ -39,7 +41,7 @@ import numpy as np
 from bail.cli import Parser
 from bail.errors import BailError
 from bail.files import check_writable, write_text
-from bail.report import Run, read_runs, second_half, second_half_trend
+from bail.report import Run, read_runs, relative_difference, second_half, second_half_trend
 from bail.sweep.grid import sweep_from_spec
 
 GAIN, LOSS = 0.10, -0.10  # at least +10 % on average, no batch below −10 %
@@ -51,12 +53,12 @@ def figure_of(run: Run, figure: str) -> float:
     return float(run.returns[-1]) if figure == "last" else second_half(run.updates, run.returns)[0]
 
 
-def means(runs: list[Run], figure: str) -> dict[tuple[str, str], tuple[float, int]]:
-    """(batch, variant) → (mean over its runs of the figure (:func:`figure_of`), number of runs)."""
-    values: dict[tuple[str, str], list[float]] = {}
+def values(runs: list[Run], figure: str) -> dict[tuple[str, str], np.ndarray]:
+    """(batch, variant) → the figure (:func:`figure_of`) of each of its runs."""
+    out: dict[tuple[str, str], list[float]] = {}
     for r in runs:
-        values.setdefault((r.batch, r.algo), []).append(figure_of(r, figure))
-    return {key: (float(np.mean(v)), len(v)) for key, v in values.items()}
+        out.setdefault((r.batch, r.algo), []).append(figure_of(r, figure))
+    return {key: np.array(v) for key, v in out.items()}
 
 
 def missing_seeds(runs: list[Run], seeds: dict[str, set[int]] | None) -> set[tuple[str, str]]:
@@ -95,14 +97,19 @@ def unsettled(trend: dict[tuple[str, str], tuple[float, float]], batches: list[s
     return [b for b in batches if changing(b, variant) or changing(b, reference)]
 
 
-def verdict(relative: list[float | None]) -> tuple[float | None, float | None, str]:
-    """Mean and worst of a variant's relative differences over the batches, and the rule's
-    verdict: ``recommended``, ``not recommended``, or ``incomplete`` if a batch has no value."""
-    if not relative or any(d is None for d in relative):
+def verdict(pairs: list[tuple[np.ndarray, np.ndarray] | None]) -> tuple[tuple[float, float, float] | None,
+                                                                       float | None, str]:
+    """A variant's (runs, reference runs) figures per batch → its mean relative difference over
+    the batches with the 95 % interval (:func:`bail.report.relative_difference`), the worst
+    batch's difference, and the rule's verdict: ``recommended``, ``not recommended``, or
+    ``incomplete`` if a batch lacks either's runs (or a seed) or the reference's mean is 0."""
+    if not pairs or any(p is None or p[1].mean() == 0 for p in pairs):
         return None, None, "incomplete"
-    d = np.array(relative, np.float64)
-    ok = d.mean() >= GAIN and d.min() >= LOSS
-    return float(d.mean()), float(d.min()), "recommended" if ok else "not recommended"
+    xs, ys = zip(*pairs)  # type: ignore[misc]
+    interval = relative_difference(xs, ys)
+    worst = min((x.mean() - y.mean()) / abs(y.mean()) for x, y in zip(xs, ys))
+    ok = interval[0] >= GAIN and worst >= LOSS and interval[1] > 0
+    return interval, float(worst), "recommended" if ok else "not recommended"
 
 
 def pct(x: float | None) -> str:
@@ -133,31 +140,48 @@ def sweep_grid(sweep: Path) -> tuple[list[str], dict[str, set[int]] | None]:
 
 
 def table(runs: list[Run], batches: list[str], figure: str, reference: str,
-          seeds: dict[str, set[int]] | None = None) -> str:
-    """The markdown table of one figure: a row per variant, a column per batch. A cell short of
-    the seeds ``seeds`` requires (:func:`missing_seeds`) is shown with its number of runs, and keeps
-    its variant (every variant, where it is the reference's) from a verdict."""
-    m, trend, short = means(runs, figure), trends(runs), missing_seeds(runs, seeds)
+          seeds: dict[str, set[int]] | None = None) -> tuple[str, dict[str, str]]:
+    """The markdown table of one figure, a row per variant and a column per batch, and each
+    variant's verdict. A cell short of the seeds ``seeds`` requires (:func:`missing_seeds`) is
+    shown with its number of runs, and keeps its variant (every variant, where it is the
+    reference's) from a verdict."""
+    m, trend, short = values(runs, figure), trends(runs), missing_seeds(runs, seeds)
     variants = [reference] + sorted({v for _, v in m} - {reference})
-    rows = ["| variant | " + " | ".join(batches) + " | mean | worst | verdict |",
+    rows = ["| variant | " + " | ".join(batches) + " | mean [95 % interval] | worst | verdict |",
             "|---" * (len(batches) + 4) + "|"]
+    verdicts = {}
     for v in variants:
-        cells, relative = [], []
+        cells, pairs = [], []
         for b in batches:
             if (b, v) not in m:
                 cells.append("—")
-                relative.append(None)
+                pairs.append(None)
                 continue
-            x, n = m[b, v]
-            ref = m.get((b, reference))
-            d = None if ref is None or ref[0] == 0 else (x - ref[0]) / abs(ref[0])
-            relative.append(None if {(b, v), (b, reference)} & short else d)
-            cells.append(f"{x:.1f} ({n})" + ("" if v == reference else f" {pct(d)}"))
-        mean, worst, say = verdict(relative) if v != reference else (None, None, "reference")
+            x, ref = m[b, v], m.get((b, reference))
+            d = None if ref is None or ref.mean() == 0 else (x.mean() - ref.mean()) / abs(ref.mean())
+            pairs.append(None if ref is None or {(b, v), (b, reference)} & short else (x, ref))
+            cells.append(f"{x.mean():.1f} ({len(x)})" + ("" if v == reference else f" {pct(d)}"))
+        interval, worst, say = verdict(pairs) if v != reference else (None, None, "reference")
         changing = unsettled(trend, batches, v, reference) if say != "incomplete" else []
         if v != reference and changing:
             say += f" at this budget (still changing on {', '.join(changing)})"
-        rows.append(f"| {v} | " + " | ".join(cells) + f" | {pct(mean)} | {pct(worst)} | {say} |")
+        verdicts[v] = say
+        mean = "—" if interval is None else f"{pct(interval[0])} [{pct(interval[1])}, {pct(interval[2])}]"
+        rows.append(f"| {v} | " + " | ".join(cells) + f" | {mean} | {pct(worst)} | {say} |")
+    return "\n".join(rows), verdicts
+
+
+def both_table(last: dict[str, str], late: dict[str, str]) -> str:
+    """The verdict on both figures: recommended only where both figures' verdicts recommend, "at
+    this budget" where either's curves still change."""
+    rows = ["| variant | last evaluation | second half | verdict |", "|---|---|---|---|"]
+    for v, say in last.items():
+        if say == "reference":
+            continue
+        (a, *budget_a), (b, *budget_b) = say.split(" at this budget"), late[v].split(" at this budget")
+        both = "incomplete" if "incomplete" in (a, b) else \
+            "recommended" if a == b == "recommended" else "not recommended"
+        rows.append(f"| {v} | {a} | {b} | {both}{' at this budget' if budget_a or budget_b else ''} |")
     return "\n".join(rows)
 
 
@@ -192,12 +216,14 @@ def main() -> None:
         ap.error(f"{args.sweep}: no finished runs under runs/<batch>/<variant>/s<seed>")
     if args.reference not in {r.algo for r in runs}:
         ap.error(f"{args.sweep}: no finished runs of the reference variant {args.reference!r}")
-    last, late = (table(runs, batches, figure, args.reference, seeds) for figure in ("last", "late"))
+    (last, last_says), (late, late_says) = (table(runs, batches, figure, args.reference, seeds)
+                                            for figure in ("last", "late"))
     text = (f"# Against {args.reference}: mean over seeds (runs), and the difference from {args.reference}\n\n"
             "## Return at the last evaluation\n\n" + last + "\n\n"
             "## Mean over the second half of training\n\n" + late + "\n\n"
             "## Rise over the second half, as a fraction of its mean (± standard error)\n\n"
-            + trend_table(runs, batches, args.reference) + "\n")
+            + trend_table(runs, batches, args.reference) + "\n\n"
+            "## Both figures\n\n" + both_table(last_says, late_says) + "\n")
     print(text, end="")
     if args.out:
         write_text(args.out, text)

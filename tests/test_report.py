@@ -12,7 +12,7 @@ import bail.report.figures
 from bail.cli import main
 from bail.errors import ConfigError
 from bail.plots import plot_curves
-from bail.report import improvement_probability, plot_runs, report
+from bail.report import improvement_probability, plot_runs, relative_difference, report
 
 HOPPER = (-20.272305, 3234.3)  # D4RL's random and expert returns of Hopper
 
@@ -39,6 +39,20 @@ def test_probability_of_improvement_by_hand_and_against_mann_whitney():
     reference = np.mean([mannwhitneyu(x, y, alternative="greater").statistic / 20 for x, y in zip(xs, ys)])
     assert improvement_probability(xs, ys)[0] == pytest.approx(reference)
     assert improvement_probability(xs, xs)[0] == pytest.approx(0.5)
+
+
+def test_relative_difference_and_its_interval_by_hand():
+    # one batch, Y's seeds 100 and 100, X's 90 and 130: x̄ = 110 → +10 %; a resample of X's seeds
+    # has the mean 90, 110 or 130 (each pair drawn with probability 1/4, 1/2, 1/4), so the 2.5 and
+    # 97.5 percentiles of 2 000 resamples are the extremes, −10 % and +30 %
+    d, low, high = relative_difference([np.array([90.0, 130.0])], [np.array([100.0, 100.0])])
+    assert (d, low, high) == pytest.approx((0.10, -0.10, 0.30))
+    # two batches of one seed each, +20 % and −10 %: the mean +5 %; resampling the batches draws
+    # both twice with probability 1/4 each, so the interval runs from −10 % to +20 %
+    d, low, high = relative_difference([np.array([120.0]), np.array([180.0])], [np.array([100.0]), np.array([200.0])])
+    assert (d, low, high) == pytest.approx((0.05, -0.10, 0.20))
+    # equal seeds: no spread to resample, the interval is the point; a negative Y is measured by its size
+    assert relative_difference([np.array([-50.0, -50.0])], [np.array([-100.0])]) == pytest.approx((0.5, 0.5, 0.5))
 
 
 def test_improvement_interval_is_rliables_stratified_bootstrap_resample_by_resample():

@@ -66,7 +66,11 @@ def test_compare_selectors_applies_the_rule_by_hand(tmp_path, script):
         lay_run(tmp_path, "A", "ref", seed, [g] * 4)
     lay_run(tmp_path, "B", "ref", 0, [200.0] * 4)
     # good: +20 %, +5 % at the last evaluation → mean +12.5 %, worst +5 %: recommended; over the
-    # second half (evaluations 3 and 4) A is (60 + 120) / 2 = 90 → −10 %, B +5 %: mean −2.5 %
+    # second half (evaluations 3 and 4) A is (60 + 120) / 2 = 90 → −10 %, B +5 %: mean −2.5 %.
+    # The interval at the last evaluation: a resample draws two batches and, on A, ref's seeds
+    # again (mean 90, 100 or 110 with probability 1/4, 1/2, 1/4: A's difference +33.3, +20.0 or
+    # +9.1 %). Its low end is B drawn twice (+5.0 %, probability 1/4); its top 2.5 % is A drawn
+    # twice with ref's means 90 and 90 (+33.3 %, 1/64 of the resamples) or 90 and 100 (+26.7 %, 1/16)
     lay_run(tmp_path, "A", "good", 0, [0.0, 0.0, 60.0, 120.0])
     lay_run(tmp_path, "B", "good", 0, [210.0] * 4)
     # lopsided: +50 %, −15 % → mean +17.5 % but a batch below −10 %: not recommended
@@ -77,13 +81,16 @@ def test_compare_selectors_applies_the_rule_by_hand(tmp_path, script):
     script("experiments/compare_selectors.py", tmp_path, "--reference", "ref", "--out", out, check=True)
     last, late = out.read_text().split("## Mean over the second half")
     # good's curve on A rises from 60 to 120 over its second half: the verdicts say so
-    assert ("| good | 120.0 (1) +20.0 % | 210.0 (1) +5.0 % | +12.5 % | +5.0 % | recommended at this budget "
-            "(still changing on A) |") in last
-    assert "| lopsided | 150.0 (1) +50.0 % | 170.0 (1) -15.0 % | +17.5 % | -15.0 % | not recommended |" in last
+    assert ("| good | 120.0 (1) +20.0 % | 210.0 (1) +5.0 % | +12.5 % [+5.0 %, +26.7 %] | +5.0 % | recommended at "
+            "this budget (still changing on A) |") in last
+    assert "| lopsided | 150.0 (1) +50.0 % | 170.0 (1) -15.0 % | +17.5 % [" in last
+    assert "| -15.0 % | not recommended |" in last
     assert "| partial | 500.0 (1) +400.0 % | — | — | — | incomplete |" in last
     assert "| ref | 100.0 (2) | 200.0 (1) | — | — | reference |" in last
-    assert ("| good | 90.0 (1) -10.0 % | 210.0 (1) +5.0 % | -2.5 % | -10.0 % | not recommended at this budget "
-            "(still changing on A) |") in late
+    assert "| good | 90.0 (1) -10.0 % | 210.0 (1) +5.0 % | -2.5 % [" in late
+    assert "| -10.0 % | not recommended at this budget (still changing on A) |" in late
+    # on both figures: not recommended, as the second half is not
+    assert "| good | recommended | not recommended | not recommended at this budget |" in late
 
 
 def test_compare_selectors_says_where_a_curve_still_changes(tmp_path, script):
@@ -97,8 +104,10 @@ def test_compare_selectors_says_where_a_curve_still_changes(tmp_path, script):
     lay_run(tmp_path, "A", "noisy", 0, [100.0, 100.0, 100.0, 80.0, 140.0, 90.0])
     r = script("experiments/compare_selectors.py", tmp_path, "--reference", "ref", check=True)
     last, late = r.stdout.split("## Mean over the second half")
-    assert "| riser | 110.0 (1) +10.0 % | +10.0 % | +10.0 % | recommended at this budget (still changing on A) |" in last
-    assert "| noisy | 90.0 (1) -10.0 % | -10.0 % | -10.0 % | not recommended |" in last
+    # one seed each on one batch: nothing to resample, the interval is the point
+    assert ("| riser | 110.0 (1) +10.0 % | +10.0 % [+10.0 %, +10.0 %] | +10.0 % | recommended at this budget "
+            "(still changing on A) |") in last
+    assert "| noisy | 90.0 (1) -10.0 % | -10.0 % [-10.0 %, -10.0 %] | -10.0 % | not recommended |" in last
     trend = late.split("## Rise over the second half")[1]
     assert "| riser | +30.0 % ± 0.0 |" in trend and "| noisy | +14.5 % ± 92.2 |" in trend
     assert "| ref | +0.0 % ± 0.0 |" in trend
@@ -146,7 +155,7 @@ def test_compare_selectors_counts_every_batch_the_sweep_defines(tmp_path, script
         lay_run(tmp_path, batch, "bail-paper", 0, [100.0] * 2)
         lay_run(tmp_path, batch, "ens-min", 0, [150.0] * 2)
     r = script("experiments/compare_selectors.py", tmp_path, check=True)
-    assert "| variant | A | B | C | mean | worst | verdict |" in r.stdout
+    assert "| variant | A | B | C | mean [95 % interval] | worst | verdict |" in r.stdout
     assert "| ens-min | 150.0 (1) +50.0 % | 150.0 (1) +50.0 % | — | — | — | incomplete |" in r.stdout
 
 
@@ -166,9 +175,13 @@ def test_compare_selectors_gives_no_verdict_on_part_of_the_seeds(tmp_path, scrip
                 lay_run(sweep, batch, "short", seed, [120.0] * 2)  # seed 1 missing on B
             lay_run(sweep, batch, "one", 0, [130.0] * 2)  # every seed it is to have
     r = script("experiments/compare_selectors.py", tmp_path / "full", check=True)
-    assert "| both | 120.0 (2) +20.0 % | 120.0 (2) +20.0 % | +20.0 % | +20.0 % | recommended |" in r.stdout
+    assert ("| both | 120.0 (2) +20.0 % | 120.0 (2) +20.0 % | +20.0 % [+20.0 %, +20.0 %] | +20.0 % | recommended |"
+            in r.stdout)
     assert "| short | 120.0 (2) +20.0 % | 120.0 (1) +20.0 % | — | — | incomplete |" in r.stdout
-    assert "| one | 130.0 (1) +30.0 % | 130.0 (1) +30.0 % | +30.0 % | +30.0 % | recommended |" in r.stdout
+    assert ("| one | 130.0 (1) +30.0 % | 130.0 (1) +30.0 % | +30.0 % [+30.0 %, +30.0 %] | +30.0 % | recommended |"
+            in r.stdout)
+    assert "| one | recommended | recommended | recommended |" in r.stdout
+    assert "| short | incomplete | incomplete | incomplete |" in r.stdout
     # the reference short of a seed on B: no variant gets a verdict
     r = script("experiments/compare_selectors.py", tmp_path / "ref-short", check=True)
     assert "| both | 120.0 (2) +20.0 % | 120.0 (2) +20.0 % | — | — | incomplete |" in r.stdout

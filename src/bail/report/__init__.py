@@ -24,6 +24,7 @@ from bail.report.stats import (
     behaviour_stats,
     improvement_probability,
     iqm_ci,
+    relative_difference,
     second_half,
     second_half_trend,
     steadiness,
@@ -31,7 +32,7 @@ from bail.report.stats import (
 from bail.report.tables import layout, table1_csv, table1_md
 
 __all__ = ["Run", "behaviour_stats", "improvement_probability", "iqm_ci", "legend", "normalised", "plot_runs",
-           "read_batches", "read_evaluations", "read_runs", "report", "report_runs", "second_half",
+           "read_batches", "read_evaluations", "read_runs", "relative_difference", "report", "report_runs", "second_half",
            "second_half_trend", "setting_labels", "steadiness", "write_report"]
 
 

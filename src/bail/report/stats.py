@@ -1,5 +1,6 @@
 """The statistics of ``bail report``: behaviour policy, IQM with its bootstrap interval, rliable's
-probability of improvement, and the second half of training."""
+probability of improvement, the relative difference of two methods over batches with its
+bootstrap interval, and the second half of training."""
 
 from __future__ import annotations
 
@@ -57,6 +58,25 @@ def improvement_probability(x_by_task: Sequence[np.ndarray], y_by_task: Sequence
     boots = per_task.mean(axis=0)  # each resample's mean over the tasks
     low, high = np.percentile(boots, [50 * (1 - confidence), 50 * (1 + confidence)])
     return float(np.mean([w.mean() for w in wins])), float(low), float(high)
+
+
+def relative_difference(x_by_batch: Sequence[np.ndarray], y_by_batch: Sequence[np.ndarray],
+                        confidence: float = 0.95, resamples: int = 2000) -> tuple[float, float, float]:
+    """The mean over batches of X's relative difference from Y, (x̄ − ȳ) / |ȳ| with x̄ and ȳ the
+    means of their runs on the batch, and its percentile-bootstrap interval over batches and
+    seeds: each resample draws the batches with replacement, then on each drawn batch X's runs
+    and Y's runs with replacement, with a fixed generator. Returns (difference, low, high)."""
+    xs, ys = [np.asarray(x, np.float64) for x in x_by_batch], [np.asarray(y, np.float64) for y in y_by_batch]
+    point = float(np.mean([(x.mean() - y.mean()) / abs(y.mean()) for x, y in zip(xs, ys)]))
+    rng, boots = np.random.default_rng(0), np.empty(resamples)
+    for r in range(resamples):
+        drawn = []
+        for t in rng.integers(0, len(xs), len(xs)):
+            x, y = xs[t][rng.integers(0, len(xs[t]), len(xs[t]))], ys[t][rng.integers(0, len(ys[t]), len(ys[t]))]
+            drawn.append((x.mean() - y.mean()) / abs(y.mean()))
+        boots[r] = np.mean(drawn)
+    low, high = np.percentile(boots, [50 * (1 - confidence), 50 * (1 + confidence)])
+    return point, float(low), float(high)
 
 
 def second_half(updates: np.ndarray, returns: np.ndarray) -> tuple[float, float]:
