@@ -244,7 +244,8 @@ def test_shipped_experiment_configs_parse(path, tmp_path):
     sweep, name = read_sweep(path, tmp_path), path.stem
     assert sweep.name == name and sweep.train
     own = {"beyond": {"bail", "bc", "ens-min"}, "beyond_td3": {"bail", "bc", "ens-min"}, "peers": {"bail", "bc", "td3bc"},
-           "peers_1m": {"bail", "bc", "td3bc"}, "fidelity_walker": {"iql"}}.get(name, {"bail", "bc", "bcq"})
+           "peers_1m": {"bail", "bc", "td3bc"}, "fidelity_walker": {"iql"},
+           "paper_claims_300k": {"bail", "bcq"}}.get(name, {"bail", "bc", "bcq"})
     assert {t.variant for t in sweep.train} >= own
 
 
