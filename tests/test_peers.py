@@ -1,6 +1,7 @@
 """The peers' own pieces against hand computations and brute-force references written from
 their papers: TD3+BC's λ and actor loss (Fujimoto & Gu 2021, as the authors' TD3_BC.py computes them), %BC's episode cut."""
 
+import json
 import math
 
 import jax.numpy as jnp
@@ -173,3 +174,20 @@ def test_with_tau_one_the_averaged_actor_is_the_live_one(tiny_h5, tmp_path, caps
             "--out", str(run)], capsys)
     live, averaged = load_tensors(run / "policy.safetensors")[0], load_tensors(run / "policy_averaged.safetensors")[0]
     assert live.keys() == averaged.keys() and all(np.array_equal(live[k], averaged[k]) for k in live)
+
+
+def test_the_actor_can_have_hidden_layers_of_its_own(tiny_h5, tmp_path, capsys):
+    from bail.nets import load_tensors
+
+    run = tmp_path / "r"
+    run_ok(["train", "--dataset", str(tiny_h5), "--algo", "bail-td3bc", "--td3bc.hidden", "16", "16",
+            "--td3bc.actor-hidden", "8", "4", "--selection.envelope.hidden", "16",
+            "--selection.envelope.max-updates", "20", "--updates", "20", "--eval-every", "20", "--episodes", "1",
+            "--quiet", "--out", str(run)], capsys)
+    policy = load_tensors(run / "policy.safetensors")[0]
+    assert [policy[f"policy/{i}/w"].shape for i in range(3)] == [(11, 8), (8, 4), (4, 3)]  # Hopper: 11 → 3
+    state = load_tensors(run / "state.safetensors")[0]
+    assert any(v.shape == (16, 16) for v in state.values())  # the critics keep hidden's sizes
+    assert json.loads((run / "config.json").read_text())["td3bc"]["actor_hidden"] == [8, 4]
+    out = run_ok(["evaluate", "--policy", str(run / "policy.safetensors"), "--episodes", "1"], capsys)
+    assert "return" in out

@@ -245,7 +245,8 @@ def test_shipped_experiment_configs_parse(path, tmp_path):
     assert sweep.name == name and sweep.train
     own = {"beyond": {"bail", "bc", "ens-min"}, "beyond_td3": {"bail", "bc", "ens-min"}, "peers": {"bail", "bc", "td3bc"},
            "peers_1m": {"bail", "bc", "td3bc"}, "fidelity_walker": {"iql"},
-           "paper_claims_300k": {"bail", "bcq"}}.get(name, {"bail", "bc", "bcq"})
+           "paper_claims_300k": {"bail", "bcq"}, "peers_ablation": {"bail-paper", "bail-td3bc", "td3bc-bail-net"}
+           }.get(name, {"bail", "bc", "bcq"})
     assert {t.variant for t in sweep.train} >= own
 
 

@@ -61,6 +61,9 @@ class TD3BCConfig:
     Attributes:
         alpha: α of λ = α / mean |Q|, the paper and the authors' code (2.5)
         hidden: hidden layer sizes of the actor and of each twin critic, authors' code (256-256)
+        actor_hidden: the actor's hidden layer sizes where they differ from the critics' (none given:
+            those of hidden); ours, for a bail-td3bc with the BAIL paper's 400-300 policy (appendix
+            B.1) beside TD3+BC's critics
         actor_lr: the actor's learning rate, Adam, authors' code
         critic_lr: the critics' learning rate, Adam, authors' code
         batch_size: N, the minibatch, authors' code (256)
@@ -77,6 +80,7 @@ class TD3BCConfig:
 
     alpha: float = 2.5
     hidden: tuple[int, ...] = (256, 256)
+    actor_hidden: tuple[int, ...] = ()
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     batch_size: int = 256
@@ -89,7 +93,8 @@ class TD3BCConfig:
     averaged_actor: bool = False
 
     def __post_init__(self) -> None:
-        check_ranges(self, "td3bc.", positive=("hidden", "actor_lr", "critic_lr", "batch_size", "policy_delay"),
+        check_ranges(self, "td3bc.",
+                     positive=("hidden", "actor_hidden", "actor_lr", "critic_lr", "batch_size", "policy_delay"),
                      nonnegative=("alpha", "policy_noise", "noise_clip"), unit=("gamma", "tau"))
 
 
@@ -151,7 +156,7 @@ def td3bc_program(observations: np.ndarray, actions: np.ndarray, rewards: np.nda
 
     def init(key):
         k_actor, k_critic = jax.random.split(key)
-        actor = init_mlp(k_actor, [obs_dim, *config.hidden, act_dim])
+        actor = init_mlp(k_actor, [obs_dim, *(config.actor_hidden or config.hidden), act_dim])
         critic = init_twin_critic(k_critic, obs_dim, act_dim, config.hidden)
         return TD3BCState(actor, critic, actor, critic, actor_tx.init(actor), critic_tx.init(critic),
                           jnp.zeros((), jnp.int32))

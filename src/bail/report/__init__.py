@@ -32,8 +32,8 @@ from bail.report.stats import (
 from bail.report.tables import layout, table1_csv, table1_md
 
 __all__ = ["Run", "behaviour_stats", "improvement_probability", "iqm_ci", "legend", "normalised", "plot_runs",
-           "read_batches", "read_evaluations", "read_runs", "relative_difference", "report", "report_runs", "second_half",
-           "second_half_trend", "setting_labels", "steadiness", "write_report"]
+           "read_batches", "read_evaluations", "read_runs", "relative_difference", "report", "report_runs",
+           "second_half", "second_half_trend", "setting_labels", "steadiness", "write_report"]
 
 
 def report(exp: str | Path, out: str | Path | None = None) -> list[Path]:
