@@ -15,7 +15,8 @@ interval of the mean difference over batches and seeds (``bail.report.relative_d
 above 0; and it is recommended when it is by both figures (the last section). A variant is
 *incomplete* while it or the reference lacks runs on a batch, or lacks a seed its ``sweep.json``
 gives it there (the variant's own ``seeds``, else the sweep's), so that no verdict rests on part of
-a cell's seeds.
+a cell's seeds. A run that also evaluates another policy (``--td3bc.averaged-actor``) gives that
+policy a row of its own, ``<variant>:averaged``, on the same seeds and evaluation episodes.
 The verdict is given for each figure, then on both: a user cannot pick a checkpoint offline, so
 the policy at the last evaluation must be as good as the steadier figure says.
 
@@ -69,7 +70,7 @@ def missing_seeds(runs: list[Run], seeds: dict[str, set[int]] | None) -> set[tup
     have: dict[tuple[str, str], set[int]] = {}
     for r in runs:
         have.setdefault((r.batch, r.algo), set()).add(r.seed)
-    return {(b, v) for (b, v), s in have.items() if not seeds.get(v, seeds[""]) <= s}
+    return {(b, v) for (b, v), s in have.items() if not seeds.get(v.split(":")[0], seeds[""]) <= s}
 
 
 def trends(runs: list[Run]) -> dict[tuple[str, str], tuple[float, float]]:
@@ -207,7 +208,7 @@ def main() -> None:
     try:
         if args.out is not None:
             check_writable(args.out)
-        runs = read_runs(sweep)
+        runs = read_runs(sweep, others=True)
         named, seeds = sweep_grid(sweep)
         batches = sorted(set(named) | {r.batch for r in runs})
     except BailError as e:

@@ -477,3 +477,15 @@ def test_paper_claims_refuses_in_one_line(tmp_path, script):
         r = script("experiments/paper_claims.py", *args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert r.stderr.startswith("paper_claims: ")
+
+
+def test_compare_selectors_gives_the_averaged_actor_a_row_of_its_own(tmp_path, script):
+    lay_run(tmp_path, "A", "ref", 0, [100.0] * 2)
+    run = lay_run(tmp_path, "A", "critic", 0, [100.0] * 2)
+    # the live actor ends level with ref, the averaged one 20 % above it
+    (run / "metrics.csv").write_text("update,return_mean,return_std,averaged_return_mean,averaged_return_std\n"
+                                     "1,90.0,0.0,110.0,0.0\n2,100.0,0.0,120.0,0.0\n")
+    r = script("experiments/compare_selectors.py", tmp_path, "--reference", "ref", check=True)
+    last = r.stdout.split("## Mean over the second half")[0]
+    assert "| critic | 100.0 (1) +0.0 % |" in last and "| critic:averaged | 120.0 (1) +20.0 % |" in last
+    assert "| critic:averaged | recommended | recommended | recommended |" in r.stdout

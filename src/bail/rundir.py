@@ -153,14 +153,22 @@ class RunDir:
         """Write timings.csv: each evaluation's update and wall-clock seconds."""
         write_text(self.path / "timings.csv", _csv(rows, ("update", "wall_time_s")))
 
-    def evaluations(self) -> tuple[np.ndarray, np.ndarray]:
-        """The updates and mean returns of the evaluated rows of metrics.csv."""
-        rows = [r for r in self.metrics() if r.get("return_mean")]
+    def evaluations(self, policy: str = "") -> tuple[np.ndarray, np.ndarray]:
+        """The updates and mean returns of the evaluated rows of metrics.csv: of the run's policy,
+        or of another policy it exports and evaluates (``policy``: its name, e.g. ``averaged``)."""
+        column = f"{policy}_return_mean" if policy else "return_mean"
+        rows = [r for r in self.metrics() if r.get(column)]
         try:
             return (np.array([int(r["update"]) for r in rows], np.int64),
-                    np.array([float(r["return_mean"]) for r in rows]))
+                    np.array([float(r[column]) for r in rows]))
         except (ValueError, KeyError, TypeError) as e:
             raise CheckpointError(f"{self.metrics_file}: unreadable ({type(e).__name__}: {e})") from None
+
+    def other_policies(self) -> list[str]:
+        """The names of the other policies metrics.csv evaluates beside the run's own (``averaged``
+        for ``--td3bc.averaged-actor``), from its ``<name>_return_mean`` columns."""
+        rows = self.metrics()
+        return [c.removesuffix("_return_mean") for c in (rows[0] if rows else {}) if c.endswith("_return_mean")]
 
     def last_update(self) -> int | None:
         """The last update metrics.csv records, None when it records none or is unreadable."""

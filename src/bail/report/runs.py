@@ -51,17 +51,22 @@ def read_evaluations(run_dir: Path) -> tuple[dict, np.ndarray, np.ndarray]:
         raise ConfigError(f"{run_dir}: not a readable run directory ({e})") from None
 
 
-def read_runs(exp: Path) -> list[Run]:
-    """The finished, evaluated runs under ``exp/runs/<batch>/<algo>/s<seed>``, sorted."""
+def read_runs(exp: Path, others: bool = False) -> list[Run]:
+    """The finished, evaluated runs under ``exp/runs/<batch>/<algo>/s<seed>``, sorted; with
+    ``others``, each other policy a run evaluates (:meth:`bail.rundir.RunDir.other_policies`)
+    too, as a run of the column ``<algo>:<policy>`` (``bail-td3bc:averaged``)."""
     runs = []
     for run_dir in sorted(d for d in exp.glob("runs/*/*/s*") if RunDir(d).metrics_file.exists()):
         config, updates, returns = read_evaluations(run_dir)
         try:
             if not len(updates) or updates[-1] < int(config["updates"]):
                 continue
-            runs.append(Run(run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]),
-                            config["resolved_env_id"], updates, returns, run_dir))
-        except (ValueError, KeyError, TypeError) as e:
+            batch, algo, seed, env_id = run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]), \
+                config["resolved_env_id"]
+            runs.append(Run(batch, algo, seed, env_id, updates, returns, run_dir))
+            for policy in RunDir(run_dir).other_policies() if others else []:
+                runs.append(Run(batch, f"{algo}:{policy}", seed, env_id, *RunDir(run_dir).evaluations(policy), run_dir))
+        except (ValueError, KeyError, TypeError, BailError) as e:
             raise ConfigError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
     return runs
 
