@@ -243,10 +243,10 @@ def test_shipped_experiment_configs_parse(path, tmp_path):
     from bail.sweep.grid import read_sweep
     sweep, name = read_sweep(path, tmp_path), path.stem
     assert sweep.name == name and sweep.train
-    own = {"beyond": {"bail", "bc", "ens-min"}, "beyond_td3": {"bail", "bc", "ens-min"}, "peers": {"bail", "bc", "td3bc"},
-           "peers_1m": {"bail", "bc", "td3bc"}, "fidelity_walker": {"iql"},
-           "paper_claims_300k": {"bail", "bcq"}, "peers_ablation": {"bail-paper", "bail-td3bc", "td3bc-bail-net"}
-           }.get(name, {"bail", "bc", "bcq"})
+    own = {"beyond": {"bail", "bc", "ens-min"}, "beyond_td3": {"bail", "bc", "ens-min"},
+           "peers": {"bail", "bc", "td3bc"}, "peers_1m": {"bail", "bc", "td3bc"}, "fidelity_walker": {"iql"},
+           "paper_claims_300k": {"bail", "bcq"}, "peers_ablation": {"bail-paper", "bail-td3bc", "td3bc-bail-net"},
+           "recommend": {"bail-paper", "bail-td3bc", "iql", "pbc"}}.get(name, {"bail", "bc", "bcq"})
     assert {t.variant for t in sweep.train} >= own
 
 
