@@ -286,8 +286,9 @@ def read_table_file(path: str | Path, ignore: tuple[str, ...] = ()) -> dict[str,
 
 
 def format_default(value: Any) -> str:
-    """A default as the command line takes it: ``400 300`` for a tuple, ``none`` for None."""
-    if value is None:
+    """A default as the command line takes it: ``400 300`` for a tuple, ``none`` for None or an
+    empty tuple (a setting derived from another)."""
+    if value is None or value == ():
         return "none"
     if isinstance(value, bool):
         return "on" if value else "off"

@@ -121,7 +121,7 @@ def add_config_options(parser: argparse.ArgumentParser, classes: list[type],
                           metavar=f.path.rpartition(".")[2].upper())
             if f.path in choices or f.choices:
                 kwargs.update(choices=list(choices.get(f.path) or f.choices or ()), metavar=None)
-            action = where.add_argument(*names, help=f"{doc} (default: {format_default(f.default) or 'none'})",
+            action = where.add_argument(*names, help=f"{doc} (default: {format_default(f.default)})",
                                         **kwargs, **common)
         action.config_path, action.config_default = f.path, f.default  # type: ignore[attr-defined]
 
