@@ -37,7 +37,9 @@ from bail.report import Run, read_batches, read_runs, second_half, write_report
 TIE = 0.05
 METHODS = ("bail", "bcq", "bc", "highest", "recent", "bail-td")
 LABELS = {"bail": "BAIL", "bcq": "BCQ", "bc": "BC", "highest": "Highest", "recent": "Recent", "bail-td": "BAIL-TD"}
-PAPER_TABLE1 = {"Hopper": 65.9, "Walker2d": 23.6, "HalfCheetah": 8.6, "Ant": 7.3}  # paper Table 1, Improvement
+# paper Table 1: Final-DDPG/SAC, BCQ, BAIL (means over four batches at 1 M updates), Improvement (%)
+PAPER_TABLE1 = {"Hopper": (2547.7, 1468.9, 2437.5, 65.9), "Walker2d": (1742.1, 2020.2, 2496.7, 23.6),
+                "HalfCheetah": (2612.4, 2449.7, 2660.0, 8.6), "Ant": (4506.0, 4315.6, 4630.7, 7.3)}
 
 
 class Study:
@@ -183,7 +185,7 @@ def env_means(study: Study, sigma: float) -> dict[str, tuple[float, float, float
 
 def claim_table1(study: Study) -> tuple[str, bool | None]:
     means = env_means(study, 0.5)
-    parts = [f"{env} {gain(x, y)} (paper {PAPER_TABLE1[env]:+.1f} %)" for env, (x, y, _) in means.items()]
+    parts = [f"{env} {gain(x, y)} (paper {PAPER_TABLE1[env][3]:+.1f} %)" for env, (x, y, _) in means.items()]
     ok = all(outcome(x, y) == "beats" for x, y, _ in means.values())
     return (f"Averaged over each environment's batches, BAIL against BCQ: {'; '.join(parts) or 'no environment'}.",
             ok if len(means) == len(PAPER_TABLE1) else None)
@@ -290,12 +292,25 @@ def batch_table(study: Study) -> str:
     return "\n".join(rows) + "\n"
 
 
+def table1_beside_paper(study: Study) -> str:
+    """Table 1's means beside the paper's, per environment whose σ 0.5 batches all have both methods."""
+    rows = ["| environment | paper: final behaviour | BCQ | BAIL | improvement | ours: final behaviour | BCQ | BAIL "
+            "| improvement |", "|---|---|---|---|---|---|---|---|---|"]
+    for env, (bail, bcq, behaviour) in env_means(study, 0.5).items():
+        p = PAPER_TABLE1[env]
+        rows.append(f"| {env} | {p[0]:.1f} | {p[1]:.1f} | {p[2]:.1f} | {p[3]:+.1f} % | {behaviour:.1f} | {bcq:.1f} "
+                    f"| {bail:.1f} | {gain(bail, bcq)} |")
+    return "\n".join(rows) + "\n"
+
+
 def claims_md(study: Study) -> str:
     parts = ["# The paper's claims, one by one\n\n"
              "Each method's return at the last evaluation, mean over training seeds (the number of seeds in "
              "parentheses); the final behaviour policy is the mean ± std of its evaluations over the last 10 % "
              f"of collection. A mean beats another when it is higher by more than {100 * TIE:.0f} % of the "
-             "other's size, and ties it within that (our threshold).\n\n", batch_table(study)]
+             "other's size, and ties it within that (our threshold).\n\n", batch_table(study),
+             "\nTable 1 beside the paper's (v2 tasks, four batches, five seeds, 1 M updates): the means over each "
+             "environment's σ 0.5 batches.\n\n", table1_beside_paper(study)]
     for i, (title, quote, evaluate) in enumerate(CLAIMS, 1):
         text, holds = evaluate(study)
         parts.append(f"\n## {i}. {title}\n\n> \"{quote}\"\n\n{text} {verdict(holds)}.\n")

@@ -463,6 +463,7 @@ def test_paper_claims_counts_the_batches_by_hand(tmp_path, script):
     # Table 1's averaging: Hopper (1300 + 2000) / 2 = 1650 against (1000 + 1950) / 2 = 1475 → +11.9 %;
     # no Walker2d batch, so no verdict on "all four environments"
     assert "Hopper +11.9 % (paper +65.9 %)" in md and "**not decided**" in md
+    assert "| Hopper | 2547.7 | 1468.9 | 2437.5 | +65.9 % | 1500.0 | 1475.0 | 1650.0 | +11.9 % |" in md
     # σ 0.1: BCQ 800 against BAIL 700, +14.3 %
     assert ("BCQ beats BAIL on 1 of 1 σ 0.1 HalfCheetah batches (the paper: 3 of 4): HalfCheetah-v5 σ0.1-b0 "
             "+14.3 % (beats). **holds**") in md
