@@ -70,3 +70,19 @@ def test_committed_ddpg_reference_table_regenerates_byte_for_byte(tmp_path, scri
     results = ROOT / "docs" / "results" / "ddpg_reference"
     script("experiments/ddpg_reference.py", results / "runs", "--out", tmp_path, check=True)
     assert (tmp_path / "table.md").read_bytes() == (results / "table.md").read_bytes()
+
+
+CLAIMS = sorted(p.parent.parent for p in (ROOT / "docs" / "results").glob("*/claims/claims.md"))
+
+
+@pytest.mark.parametrize("results", CLAIMS, ids=[p.name for p in CLAIMS])
+def test_committed_claims_regenerate_byte_for_byte(results, tmp_path, script, monkeypatch):
+    def blank(fig, path):
+        plt.close(fig)
+        plt.imsave(path, np.zeros((1, 1, 3)))
+    monkeypatch.setattr(bail.plots, "_save", blank)
+    script("experiments/paper_claims.py", results, "--out", tmp_path / "claims", check=True)
+    committed = sorted(p.relative_to(results / "claims") for p in (results / "claims").rglob("*.md"))
+    assert Path("claims.md") in committed
+    for table in committed:
+        assert (tmp_path / "claims" / table).read_bytes() == (results / "claims" / table).read_bytes(), table
