@@ -195,7 +195,8 @@ def claim_table1_behaviour(study: Study) -> tuple[str, bool | None]:
     means = env_means(study, 0.5)
     k = sum(outcome(x, b) == "beats" for x, _, b in means.values())
     parts = [f"{env} {x:.1f} against {b:.1f}" for env, (x, _, b) in means.items()]
-    return (f"BAIL beats the final behaviour policy in {k} of {len(means)} environments: {'; '.join(parts)}.",
+    return (f"BAIL beats the final behaviour policy in {k} of {len(means)} environments: "
+            f"{'; '.join(parts) or 'no environment'}.",
             (k >= 3) if len(means) == len(PAPER_TABLE1) else None)
 
 
