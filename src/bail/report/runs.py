@@ -61,11 +61,11 @@ def read_runs(exp: Path, others: bool = False) -> list[Run]:
         try:
             if not len(updates) or updates[-1] < int(config["updates"]):
                 continue
-            batch, algo, seed, env_id = run_dir.parent.parent.name, run_dir.parent.name, int(config["seed"]), \
-                config["resolved_env_id"]
+            batch, algo, env_id = run_dir.parent.parent.name, run_dir.parent.name, config["resolved_env_id"]
+            seed, run = int(config["seed"]), RunDir(run_dir)
             runs.append(Run(batch, algo, seed, env_id, updates, returns, run_dir))
-            for policy in RunDir(run_dir).other_policies() if others else []:
-                runs.append(Run(batch, f"{algo}:{policy}", seed, env_id, *RunDir(run_dir).evaluations(policy), run_dir))
+            for policy in run.other_policies() if others else []:
+                runs.append(Run(batch, f"{algo}:{policy}", seed, env_id, *run.evaluations(policy), run_dir))
         except (ValueError, KeyError, TypeError, BailError) as e:
             raise ConfigError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
     return runs
