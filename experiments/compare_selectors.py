@@ -141,11 +141,11 @@ def sweep_grid(sweep: Path) -> tuple[list[str], dict[str, set[int]] | None]:
 
 
 def table(runs: list[Run], batches: list[str], figure: str, reference: str,
-          seeds: dict[str, set[int]] | None = None) -> tuple[str, dict[str, str]]:
+          seeds: dict[str, set[int]] | None = None) -> tuple[str, dict[str, tuple[str, bool]]]:
     """The markdown table of one figure, a row per variant and a column per batch, and each
-    variant's verdict. A cell short of the seeds ``seeds`` requires (:func:`missing_seeds`) is
-    shown with its number of runs, and keeps its variant (every variant, where it is the
-    reference's) from a verdict."""
+    variant's verdict with whether a curve it rests on still changes (:func:`unsettled`). A cell
+    short of the seeds ``seeds`` requires (:func:`missing_seeds`) is shown with its number of runs,
+    and keeps its variant (every variant, where it is the reference's) from a verdict."""
     m, trend, short = values(runs, figure), trends(runs), missing_seeds(runs, seeds)
     variants = [reference] + sorted({v for _, v in m} - {reference})
     rows = ["| variant | " + " | ".join(batches) + " | mean [95 % interval] | worst | verdict |",
@@ -163,26 +163,26 @@ def table(runs: list[Run], batches: list[str], figure: str, reference: str,
             pairs.append(None if ref is None or {(b, v), (b, reference)} & short else (x, ref))
             cells.append(f"{x.mean():.1f} ({len(x)})" + ("" if v == reference else f" {pct(d)}"))
         interval, worst, say = verdict(pairs) if v != reference else (None, None, "reference")
-        changing = unsettled(trend, batches, v, reference) if say != "incomplete" else []
-        if v != reference and changing:
+        changing = unsettled(trend, batches, v, reference) if say not in ("incomplete", "reference") else []
+        verdicts[v] = (say, bool(changing))
+        if changing:
             say += f" at this budget (still changing on {', '.join(changing)})"
-        verdicts[v] = say
         mean = "—" if interval is None else f"{pct(interval[0])} [{pct(interval[1])}, {pct(interval[2])}]"
         rows.append(f"| {v} | " + " | ".join(cells) + f" | {mean} | {pct(worst)} | {say} |")
     return "\n".join(rows), verdicts
 
 
-def both_table(last: dict[str, str], late: dict[str, str]) -> str:
-    """The verdict on both figures: recommended only where both figures' verdicts recommend, "at
-    this budget" where either's curves still change."""
+def both_table(last: dict[str, tuple[str, bool]], late: dict[str, tuple[str, bool]]) -> str:
+    """The verdict on both figures (:func:`table`'s verdicts): recommended only where both
+    figures' verdicts recommend, "at this budget" where either's curves still change."""
     rows = ["| variant | last evaluation | second half | verdict |", "|---|---|---|---|"]
-    for v, say in last.items():
-        if say == "reference":
+    for v, (a, changing_a) in last.items():
+        if a == "reference":
             continue
-        (a, *budget_a), (b, *budget_b) = say.split(" at this budget"), late[v].split(" at this budget")
+        b, changing_b = late[v]
         both = "incomplete" if "incomplete" in (a, b) else \
             "recommended" if a == b == "recommended" else "not recommended"
-        rows.append(f"| {v} | {a} | {b} | {both}{' at this budget' if budget_a or budget_b else ''} |")
+        rows.append(f"| {v} | {a} | {b} | {both}{' at this budget' if changing_a or changing_b else ''} |")
     return "\n".join(rows)
 
 

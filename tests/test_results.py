@@ -18,12 +18,18 @@ ROOT = Path(__file__).parent.parent
 RESULTS = sorted(p.parent.parent for p in (ROOT / "docs" / "results").glob("*/report/table1.md"))
 
 
-@pytest.mark.parametrize("results", RESULTS, ids=[p.name for p in RESULTS])
-def test_committed_report_regenerates_byte_for_byte(results, tmp_path, monkeypatch):
-    def blank(fig, path):  # the tables are compared; drawing the figures is tested in test_report.py
+@pytest.fixture
+def blank_figures(monkeypatch):
+    """Figures saved as one black pixel: the tables are compared; drawing the figures is tested in
+    test_report.py."""
+    def blank(fig, path):
         plt.close(fig)
         plt.imsave(path, np.zeros((1, 1, 3)))
     monkeypatch.setattr(bail.plots, "_save", blank)
+
+
+@pytest.mark.parametrize("results", RESULTS, ids=[p.name for p in RESULTS])
+def test_committed_report_regenerates_byte_for_byte(results, tmp_path, blank_figures):
     assert (results / "runs").is_dir(), f"{results}: a report without the run files it was made from"
     report(results, tmp_path / "report")
     for table in ("table1.md", "table1.csv"):
@@ -76,11 +82,7 @@ CLAIMS = sorted(p.parent.parent for p in (ROOT / "docs" / "results").glob("*/cla
 
 
 @pytest.mark.parametrize("results", CLAIMS, ids=[p.name for p in CLAIMS])
-def test_committed_claims_regenerate_byte_for_byte(results, tmp_path, script, monkeypatch):
-    def blank(fig, path):
-        plt.close(fig)
-        plt.imsave(path, np.zeros((1, 1, 3)))
-    monkeypatch.setattr(bail.plots, "_save", blank)
+def test_committed_claims_regenerate_byte_for_byte(results, tmp_path, script, blank_figures):
     script("experiments/paper_claims.py", results, "--out", tmp_path / "claims", check=True)
     committed = sorted(p.relative_to(results / "claims") for p in (results / "claims").rglob("*.md"))
     assert Path("claims.md") in committed
