@@ -62,8 +62,8 @@ class TD3BCConfig:
         alpha: α of λ = α / mean |Q|, the paper and the authors' code (2.5)
         hidden: hidden layer sizes of the actor and of each twin critic, authors' code (256-256)
         actor_hidden: the actor's hidden layer sizes where they differ from the critics' (none given:
-            those of hidden); ours, for a bail-td3bc with the BAIL paper's 400-300 policy (appendix
-            B.1) beside TD3+BC's critics
+            those of hidden); ours, for a bail-td3bc with the BAIL paper's 400-300 policy (its
+            Table 3) beside TD3+BC's critics
         actor_lr: the actor's learning rate, Adam, authors' code
         critic_lr: the critics' learning rate, Adam, authors' code
         batch_size: N, the minibatch, authors' code (256)
